@@ -1,0 +1,52 @@
+"""Test harness: ROS traffic stays on loopback, each test gets its own rclpy context."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+# Before any DDS participant exists: discovery on this machine only, and a domain of our own
+# so parallel test runs on one machine do not see each other's topics.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+@pytest.fixture
+def ros_context():
+    """A fresh rclpy context, shut down after the test."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def spin_until(executor, predicate: Callable[[], bool], timeout_s: float = 5.0,
+               step_s: float = 0.01) -> bool:
+    """Spin ``executor`` until ``predicate()`` is true or the timeout passes."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        executor.spin_once(timeout_sec=step_s)
+    return predicate()
+
+
+@pytest.fixture
+def spin():
+    """The :func:`spin_until` helper as a fixture."""
+    return spin_until
