@@ -119,3 +119,35 @@ class TensionSensor(abc.ABC):
 
     def tare(self, channels: list[str] | None = None) -> None:  # noqa: B027
         """Zero the given channels at their present reading."""
+
+
+@dataclass
+class ServoPlantState:
+    """What a servo's shaft physically does, as an emulator or simulated bus reports it."""
+
+    position_rad: float
+    velocity_rad_s: float = 0.0
+    load_fraction: float = 0.0      # signed fraction of max torque the motor delivers
+    temperature_c: float = 40.0
+    voltage_v: float = 12.0
+
+
+class ServoPlant(abc.ABC):
+    """The physics behind a servo: the Dynamixel emulator and the simulated bus ask it.
+
+    The standalone emulator uses a simple finite-speed plant; the simulated rig's world
+    implements this so the servo pulls a cable on the simulated manipulator.
+    """
+
+    @abc.abstractmethod
+    def update(self, servo_id: int, goal_rad: float, torque_on: bool,
+               now_s: float) -> ServoPlantState:
+        """Advance servo ``servo_id`` to time ``now_s`` (monotonic) and return its state."""
+
+
+class TensionSource(abc.ABC):
+    """The physics behind a load cell: what the emulated display or simulated sensor reads."""
+
+    @abc.abstractmethod
+    def tension_n(self, channel: str, now_s: float) -> float:
+        """True cable tension [N] of ``channel`` at time ``now_s`` (monotonic), before noise."""
