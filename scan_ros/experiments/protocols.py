@@ -1,0 +1,138 @@
+"""The paper's experiments (Section III) as lists of steps: free bending and stiffness.
+
+Pure logic, no rclpy. A :class:`Step` says what the rig must hold during it (the tension
+setpoint of each cable, the lateral tip force) and how the model should treat it
+(``sliding``: +1 while the cable is being pulled, -1 while it is released).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from scan_ros import names
+from scan_ros.config import ConfigError, setting
+
+FREE_BENDING = 'free_bending'
+STIFFNESS = 'stiffness'
+PROTOCOLS = (FREE_BENDING, STIFFNESS)
+
+
+@dataclass
+class ProtocolConfig:
+    """What the experiment does; every field is an experiment_node parameter."""
+
+    protocol: str = setting(FREE_BENDING, 'which experiment to run', choices=PROTOCOLS)
+    bending_cable: str = setting(names.CABLE_NAMES[0], 'the cable that is pulled',
+                                 choices=names.CABLE_NAMES)
+    # free bending (paper: 0 -> 4 N by 0.5 N and back, three times)
+    tension_start_n: float = setting(0.0, 'first (and last) tension of a cycle [N]',
+                                     low=0.0, high=10.0)
+    tension_max_n: float = setting(4.0, 'highest tension of a cycle [N]', low=0.0, high=10.0)
+    tension_step_n: float = setting(0.5, 'tension increment between steps [N]',
+                                    low=0.01, high=10.0)
+    cycles: int = setting(3, 'loading/unloading cycles', low=1, high=100)
+    # stiffness (paper: 0.1 to 0.4 N by 0.05 N, without and with cable tension)
+    force_start_n: float = setting(0.1, 'smallest lateral tip force [N]', low=0.0, high=2.0)
+    force_max_n: float = setting(0.4, 'largest lateral tip force [N]', low=0.0, high=2.0)
+    force_step_n: float = setting(0.05, 'lateral force increment [N]', low=0.001, high=2.0)
+    force_direction: float = setting(1.0, 'sign of the lateral force along scan_base x',
+                                     low=-1.0, high=1.0)
+    stiffness_tensions_n: list = setting(
+        [0.0, 2.0], 'cable tension held during each lateral-force series [N]')
+
+    def check(self) -> None:
+        """Cross-field checks the per-field ranges cannot express (raises ConfigError)."""
+        if self.tension_max_n < self.tension_start_n:
+            raise ConfigError(f'tension_max_n ({self.tension_max_n}) is below tension_start_n '
+                              f'({self.tension_start_n})')
+        if self.force_max_n < self.force_start_n:
+            raise ConfigError(f'force_max_n ({self.force_max_n}) is below force_start_n '
+                              f'({self.force_start_n})')
+        if self.force_direction not in (-1.0, 1.0):
+            raise ConfigError(f'force_direction must be 1 or -1, got {self.force_direction}')
+        if any(t < 0 or t > 10 for t in self.stiffness_tensions_n):
+            raise ConfigError('stiffness_tensions_n: tensions must lie in 0 - 10 N, got '
+                              f'{self.stiffness_tensions_n}')
+
+
+@dataclass
+class Step:
+    """One held condition of an experiment, recorded once it has settled."""
+
+    index: int                        # 0-based position in the protocol
+    protocol: str
+    label: str                        # e.g. 'c1_load_2.50N', 'T2.00N_F0.150N'
+    tensions_n: dict[str, float]      # setpoint of every cable [N]
+    tip_force_n: tuple[float, float, float] = (0.0, 0.0, 0.0)  # in scan_base [N]
+    cycle: int = 0                    # free bending: 1-based cycle; stiffness: series
+    direction: str = 'load'           # 'load' (tension rising) or 'unload'
+    sliding: int = 1                  # +1 pulled, -1 released (the model's friction sign)
+    prompt: str = ''                  # what the bench operator must do (stiffness)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def lateral_force_n(self) -> float:
+        return float(self.tip_force_n[0])
+
+
+def levels(start: float, stop: float, step: float) -> list[float]:
+    """start, start+step, ... up to stop inclusive (robust to float steps)."""
+    if step <= 0:
+        raise ConfigError(f'step must be positive, got {step}')
+    count = int(math.floor((stop - start) / step + 1e-9))
+    out = [round(start + k * step, 9) for k in range(count + 1)]
+    if stop - out[-1] > 1e-9:
+        out.append(round(stop, 9))
+    return out
+
+
+def _tensions(cfg: ProtocolConfig, value: float) -> dict[str, float]:
+    return {c: (value if c == cfg.bending_cable else 0.0) for c in names.CABLE_NAMES}
+
+
+def free_bending_steps(cfg: ProtocolConfig) -> list[Step]:
+    """0 -> max -> 0 by ``tension_step_n``, ``cycles`` times; shared end/start points once."""
+    cfg.check()
+    up = levels(cfg.tension_start_n, cfg.tension_max_n, cfg.tension_step_n)
+    down = list(reversed(up[:-1]))
+    steps: list[Step] = []
+    for cycle in range(1, cfg.cycles + 1):
+        rising = up if cycle == 1 else up[1:]
+        for value, direction in [(v, 'load') for v in rising] + [(v, 'unload') for v in down]:
+            steps.append(Step(
+                index=len(steps), protocol=FREE_BENDING,
+                label=f'c{cycle}_{direction}_{value:.2f}N', tensions_n=_tensions(cfg, value),
+                cycle=cycle, direction=direction, sliding=1 if direction == 'load' else -1))
+    return steps
+
+
+def stiffness_steps(cfg: ProtocolConfig) -> list[Step]:
+    """For each held tension: a zero-force reference, then each lateral force in turn."""
+    cfg.check()
+    forces = [0.0] + [f for f in levels(cfg.force_start_n, cfg.force_max_n, cfg.force_step_n)
+                      if f > 0.0]
+    steps: list[Step] = []
+    for series, tension in enumerate(cfg.stiffness_tensions_n, start=1):
+        for force in forces:
+            fx = cfg.force_direction * force
+            if force == 0.0:
+                prompt = (f'Series {series}: remove any load from the tip (0 N lateral force); '
+                          f'cable tension {tension:.2f} N.')
+            else:
+                side = '+x' if fx > 0 else '-x'
+                prompt = (f'Series {series}: set the XYZ stage so the tip carries {force:.3f} N '
+                          f'lateral force toward {side} (cable tension {tension:.2f} N).')
+            steps.append(Step(
+                index=len(steps), protocol=STIFFNESS, label=f'T{tension:.2f}N_F{force:.3f}N',
+                tensions_n=_tensions(cfg, tension), tip_force_n=(fx, 0.0, 0.0), cycle=series,
+                direction='load', sliding=1, prompt=prompt))
+    return steps
+
+
+def build_steps(cfg: ProtocolConfig) -> list[Step]:
+    if cfg.protocol == FREE_BENDING:
+        return free_bending_steps(cfg)
+    if cfg.protocol == STIFFNESS:
+        return stiffness_steps(cfg)
+    raise ConfigError(f'protocol {cfg.protocol!r} is not one of {", ".join(PROTOCOLS)}')

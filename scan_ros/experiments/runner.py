@@ -1,0 +1,336 @@
+"""Run a list of steps on a rig: hold each condition until it settles, then record it.
+
+Pure logic, no rclpy: the rig is reached through :class:`RigIO`, which the experiment node
+implements over ROS topics and services (and tests may implement directly on a simulated
+world). The runner never touches hardware itself; when it ends for any reason (done,
+abort, error) it calls :meth:`RigIO.safe_stop` before returning or re-raising.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from scan_ros.config import setting
+from scan_ros.experiments.protocols import Step
+
+
+class ExperimentAbortedError(Exception):
+    """The operator (or a shutdown) asked the experiment to stop."""
+
+
+@dataclass
+class SettleConfig:
+    """When a step counts as settled; every field is an experiment_node parameter."""
+
+    settle_window_s: float = setting(
+        0.6, 'the tension and tip must stay within tolerance for this long [s]',
+        low=0.05, high=60.0)
+    min_dwell_s: float = setting(0.3, 'shortest time at a step before it may settle [s]',
+                                 low=0.0, high=60.0)
+    settle_timeout_s: float = setting(
+        20.0, 'record the step anyway (flagged unsettled) after this long [s]',
+        low=0.5, high=600.0)
+    tension_tolerance_n: float = setting(
+        0.08, 'largest |mean tension - setpoint| of a settled step [N]', low=0.001, high=5.0)
+    tension_spread_n: float = setting(
+        0.08, 'largest peak-to-peak tension within the window [N]', low=0.001, high=5.0)
+    tip_tolerance_m: float = setting(
+        3e-4, 'largest peak-to-peak tracked tip motion within the window [m]',
+        low=1e-6, high=0.05)
+    require_tip: bool = setting(True, 'a step settles only with tracked tip samples')
+    poll_period_s: float = setting(0.02, 'how often the runner looks at the measurements [s]',
+                                   low=0.001, high=1.0)
+
+
+@dataclass
+class Snapshot:
+    """The latest measurements as the rig interface holds them (times on ``RigIO.now``)."""
+
+    time_s: float
+    tensions_n: dict[str, float] = field(default_factory=dict)
+    tension_stamp_s: float | None = None
+    tip_m: np.ndarray | None = None
+    tip_stamp_s: float | None = None
+    backbone_m: np.ndarray | None = None
+    servo_positions_rad: dict[str, float] = field(default_factory=dict)
+    cable_displacements_m: dict[str, float] = field(default_factory=dict)
+    model_tip_m: np.ndarray | None = None
+    model_backbone_m: np.ndarray | None = None
+    model_stamp_s: float | None = None
+
+
+@dataclass
+class Progress:
+    protocol: str
+    step: int          # 1-based number of the step in progress (0 before the first)
+    steps: int
+    eta_s: float
+    state: str         # 'running', 'waiting_operator', 'finished', 'aborted', 'failed'
+    label: str = ''
+    message: str = ''
+
+    def as_dict(self) -> dict[str, Any]:
+        return {'protocol': self.protocol, 'step': self.step, 'steps': self.steps,
+                'eta_s': round(self.eta_s, 1), 'state': self.state, 'label': self.label,
+                'message': self.message}
+
+    def line(self) -> str:
+        left = f'{self.eta_s:.0f} s left' if math.isfinite(self.eta_s) else 'time left unknown'
+        return f'{self.protocol}: step {self.step} of {self.steps} ({self.label}), {left}'
+
+
+class RigIO(abc.ABC):
+    """What the runner needs from the rig."""
+
+    @abc.abstractmethod
+    def now(self) -> float:
+        """Monotonic time [s] on the clock the snapshot stamps use."""
+
+    @abc.abstractmethod
+    def wait(self, seconds: float) -> None:
+        """Let ``seconds`` pass; raises ExperimentAbortedError once an abort was requested."""
+
+    @abc.abstractmethod
+    def snapshot(self) -> Snapshot:
+        """The latest measurements."""
+
+    @abc.abstractmethod
+    def set_tensions(self, setpoints_n: dict[str, float]) -> None:
+        """Command the tension controller."""
+
+    @abc.abstractmethod
+    def apply_tip_force(self, step: Step) -> None:
+        """Apply ``step.tip_force_n``: the simulated rig sets it, the bench asks the operator
+        (``step.prompt``) and blocks until confirmed; raises ExperimentAbortedError."""
+
+    @abc.abstractmethod
+    def safe_stop(self) -> None:
+        """Leave the rig safe: setpoints 0, tip force 0, cables released, torque off."""
+
+    def step_started(self, step: Step) -> None:  # noqa: B027 - optional hook
+        """Called before a step's conditions are commanded (e.g. roll the recording)."""
+
+    def step_finished(self, step: Step, record: dict[str, Any]) -> None:  # noqa: B027
+        """Called with the step's record (e.g. append it to the step table)."""
+
+    def progress(self, progress: Progress) -> None:  # noqa: B027
+        """Progress report (status topic, console)."""
+
+
+class SettleDetector:
+    """Decides when the tensions sit at their setpoints and the tracked tip stands still."""
+
+    def __init__(self, cfg: SettleConfig, setpoints_n: dict[str, float], start_s: float) -> None:
+        self.cfg = cfg
+        self.setpoints = dict(setpoints_n)
+        self.start_s = start_s
+        self.tensions: deque[tuple[float, dict[str, float]]] = deque()
+        self.tips: deque[tuple[float, np.ndarray]] = deque()
+        self._last_tension_stamp: float | None = None
+        self._last_tip_stamp: float | None = None
+
+    def add(self, snap: Snapshot) -> None:
+        """Take the snapshot's samples that arrived after the step began and are new."""
+        stamp = snap.tension_stamp_s
+        if stamp is not None and stamp > self.start_s and stamp != self._last_tension_stamp:
+            self._last_tension_stamp = stamp
+            self.tensions.append((stamp, dict(snap.tensions_n)))
+        stamp = snap.tip_stamp_s
+        if snap.tip_m is not None and stamp is not None and stamp > self.start_s \
+                and stamp != self._last_tip_stamp:
+            self._last_tip_stamp = stamp
+            self.tips.append((stamp, np.asarray(snap.tip_m, dtype=float)))
+        horizon = snap.time_s - self.cfg.settle_window_s
+        for buf in (self.tensions, self.tips):
+            while len(buf) > 2 and buf[1][0] <= horizon:
+                buf.popleft()
+
+    def _window(self, buf, now: float) -> list:
+        return [item for item in buf if item[0] >= now - self.cfg.settle_window_s]
+
+    def settled(self, now: float) -> bool:
+        cfg = self.cfg
+        if now - self.start_s < max(cfg.min_dwell_s, cfg.settle_window_s):
+            return False
+        if not self.tensions or self.tensions[0][0] > now - cfg.settle_window_s * 0.9:
+            return False  # the window is not covered yet
+        window = self._window(self.tensions, now)
+        if len(window) < 2:
+            return False
+        for cable, target in self.setpoints.items():
+            values = [t[cable] for _, t in window if cable in t]
+            if len(values) < 2:
+                return False
+            if abs(float(np.mean(values)) - target) > cfg.tension_tolerance_n:
+                return False
+            if max(values) - min(values) > cfg.tension_spread_n:
+                return False
+        if cfg.require_tip:
+            if not self.tips or self.tips[0][0] > now - cfg.settle_window_s * 0.9:
+                return False
+            tips = np.array([p for _, p in self._window(self.tips, now)])
+            if len(tips) < 2:
+                return False
+            if float(np.max(np.ptp(tips, axis=0))) > cfg.tip_tolerance_m:
+                return False
+        return True
+
+    def summary(self, now: float) -> dict[str, Any]:
+        """Window means and spreads (whatever samples the window holds)."""
+        out: dict[str, Any] = {}
+        window = self._window(self.tensions, now)
+        for cable in self.setpoints:
+            values = [t[cable] for _, t in window if cable in t]
+            out[cable] = (float(np.mean(values)) if values else math.nan,
+                          float(np.std(values)) if values else math.nan)
+        tips = [p for _, p in self._window(self.tips, now)]
+        out['tip'] = np.mean(tips, axis=0) if tips else None
+        out['tip_std'] = np.std(tips, axis=0) if tips else None
+        out['tip_samples'] = len(tips)
+        out['tension_samples'] = len(window)
+        return out
+
+
+def _xyz(prefix: str, value: np.ndarray | None) -> dict[str, float]:
+    if value is None:
+        return {f'{prefix}_{a}_m': math.nan for a in 'xyz'}
+    return {f'{prefix}_{a}_m': float(v) for a, v in zip('xyz', value, strict=True)}
+
+
+class ProtocolRunner:
+    """Runs ``steps`` on ``io``; returns the records of the steps that completed."""
+
+    def __init__(self, steps: list[Step], io: RigIO, settle: SettleConfig | None = None,
+                 step_estimate_s: float | None = None,
+                 clock: Callable[[], float] = time.time) -> None:
+        if not steps:
+            raise ValueError('the protocol has no steps')
+        self.steps = steps
+        self.io = io
+        self.cfg = settle or SettleConfig()
+        self._wall = clock
+        self._estimate = step_estimate_s if step_estimate_s is not None else \
+            max(self.cfg.min_dwell_s, self.cfg.settle_window_s) + 1.0
+        self.records: list[dict[str, Any]] = []
+        self.state = 'idle'
+        self._durations: list[float] = []
+
+    @property
+    def protocol(self) -> str:
+        return self.steps[0].protocol
+
+    def eta_s(self, done: int) -> float:
+        per_step = float(np.mean(self._durations[-10:])) if self._durations else self._estimate
+        return per_step * (len(self.steps) - done)
+
+    def _report(self, number: int, state: str, label: str = '', message: str = '') -> None:
+        done = max(number - 1, 0) if state in ('running', 'waiting_operator') else number
+        self.io.progress(Progress(self.protocol, number, len(self.steps), self.eta_s(done),
+                                  state, label, message))
+
+    def run(self) -> list[dict[str, Any]]:
+        """Run every step. Raises ExperimentAbortedError if aborted (after the safe stop)."""
+        self.state = 'running'
+        try:
+            for step in self.steps:
+                self.records.append(self.run_step(step))
+            self.state = 'finished'
+            self._report(len(self.steps), 'finished', message='done')
+        except ExperimentAbortedError:
+            self.state = 'aborted'
+            self._report(len(self.records), 'aborted', message='aborted')
+            raise
+        except BaseException as exc:
+            self.state = 'failed'
+            self._report(len(self.records), 'failed', message=str(exc).splitlines()[0]
+                         if str(exc) else type(exc).__name__)
+            raise
+        finally:
+            self.io.safe_stop()
+        return self.records
+
+    def run_step(self, step: Step) -> dict[str, Any]:
+        io, cfg = self.io, self.cfg
+        number = step.index + 1
+        self._report(number, 'running', step.label)
+        io.step_started(step)
+        t0_wall = self._wall()
+        io.set_tensions(step.tensions_n)
+        if step.prompt:
+            self._report(number, 'waiting_operator', step.label, step.prompt)
+        io.apply_tip_force(step)
+        io.set_tensions(step.tensions_n)  # again: the operator may have taken a while
+        start = io.now()
+        detector = SettleDetector(cfg, step.tensions_n, start)
+        settled = False
+        while True:
+            snap = io.snapshot()
+            detector.add(snap)
+            now = snap.time_s
+            if detector.settled(now):
+                settled = True
+                break
+            if now - start >= cfg.settle_timeout_s:
+                break
+            io.wait(cfg.poll_period_s)
+        snap = io.snapshot()
+        stats = detector.summary(snap.time_s)
+        record = self._record(step, snap, stats, settled, snap.time_s - start, t0_wall)
+        self._durations.append(self._wall() - t0_wall)
+        io.step_finished(step, record)
+        return record
+
+    def _record(self, step: Step, snap: Snapshot, stats: dict[str, Any], settled: bool,
+                settle_time_s: float, t0_wall: float) -> dict[str, Any]:
+        rec: dict[str, Any] = {
+            'index': step.index, 'step': step.index + 1, 'label': step.label,
+            'protocol': step.protocol, 'cycle': step.cycle, 'direction': step.direction,
+            'sliding': step.sliding, 'settled': settled, 'settle_time_s': settle_time_s,
+            'start_unix_s': t0_wall, 'end_unix_s': self._wall(),
+            'force_x_n': float(step.tip_force_n[0]), 'force_y_n': float(step.tip_force_n[1]),
+            'force_z_n': float(step.tip_force_n[2]),
+        }
+        for cable, target in step.tensions_n.items():
+            mean, std = stats.get(cable, (math.nan, math.nan))
+            rec[f'setpoint_{cable}_n'] = float(target)
+            rec[f'tension_{cable}_n'] = mean
+            rec[f'tension_{cable}_std_n'] = std
+        rec.update(_xyz('tip', stats['tip']))
+        rec['tip_samples'] = stats['tip_samples']
+        rec['tension_samples'] = stats['tension_samples']
+        rec.update(_xyz('model_tip', snap.model_tip_m))
+        if stats['tip'] is not None and snap.model_tip_m is not None:
+            rec['tip_error_m'] = float(np.linalg.norm(
+                np.asarray(stats['tip']) - np.asarray(snap.model_tip_m)))
+        else:
+            rec['tip_error_m'] = math.nan
+        for name, value in snap.servo_positions_rad.items():
+            rec[f'servo_{name}_rad'] = float(value)
+        for name, value in snap.cable_displacements_m.items():
+            rec[f'displacement_{name}_m'] = float(value)
+        rec['backbone_m'] = None if snap.backbone_m is None else np.asarray(snap.backbone_m)
+        rec['model_backbone_m'] = None if snap.model_backbone_m is None else \
+            np.asarray(snap.model_backbone_m)
+        return rec
+
+
+def record_columns(cables: tuple[str, ...], servos: tuple[str, ...] = ()) -> list[str]:
+    """The scalar columns of ``steps.csv`` for these cables and servo names."""
+    cols = ['step', 'index', 'label', 'protocol', 'cycle', 'direction', 'sliding', 'settled',
+            'settle_time_s', 'start_unix_s', 'end_unix_s', 'force_x_n', 'force_y_n',
+            'force_z_n']
+    for cable in cables:
+        cols += [f'setpoint_{cable}_n', f'tension_{cable}_n', f'tension_{cable}_std_n']
+    cols += ['tip_x_m', 'tip_y_m', 'tip_z_m', 'tip_samples', 'tension_samples',
+             'model_tip_x_m', 'model_tip_y_m', 'model_tip_z_m', 'tip_error_m']
+    cols += [f'servo_{s}_rad' for s in servos]
+    cols += [f'displacement_{c}_m' for c in cables]
+    return cols
