@@ -64,7 +64,8 @@ class TopicRecorder:
     def __init__(self, node: Node, writer: SegmentedMcapWriter, *,
                  include: list[str] | None = None, exclude: list[str] | None = None,
                  rescan_period_s: float = 1.0, depth: int = 100,
-                 on_warning: Callable[[str], None] | None = None) -> None:
+                 on_warning: Callable[[str], None] | None = None,
+                 callback_group=None) -> None:
         self._node = node
         self._writer = writer
         ns = node.get_namespace().rstrip('/')
@@ -72,14 +73,16 @@ class TopicRecorder:
         self._include = [re.compile(p) for p in (include or default)]
         self._exclude = [re.compile(p) for p in (exclude or DEFAULT_EXCLUDE)]
         self._depth = int(depth)
+        self._group = callback_group
         self._warn = on_warning or (lambda text: node.get_logger().warning(text))
         self._subs: dict[str, object] = {}
         self._skipped: set[str] = set()
         self._lock = threading.Lock()
         self._stopped = False
         self.counts: dict[str, int] = {}
-        self._timer = node.create_timer(rescan_period_s, self.scan) if rescan_period_s > 0 \
-            else None
+        self._timer = node.create_timer(rescan_period_s, self.scan,
+                                        callback_group=callback_group) \
+            if rescan_period_s > 0 else None
 
     @property
     def topics(self) -> list[str]:
@@ -134,7 +137,8 @@ class TopicRecorder:
                                   qos_profiles=qos_text):
                 self.counts[topic] = self.counts.get(topic, 0) + 1
 
-        return self._node.create_subscription(cls, topic, callback, qos, raw=True)
+        return self._node.create_subscription(cls, topic, callback, qos, raw=True,
+                                              callback_group=self._group)
 
     def stop(self) -> None:
         """Stop recording: no more scans, subscriptions destroyed."""

@@ -1,0 +1,634 @@
+"""experiment_node: runs a protocol over ROS, records the run, leaves the rig safe.
+
+The protocol runs in its own thread (the executor keeps serving subscriptions and services
+while it waits for a step to settle). Every topic of the run is recorded into
+``<output_dir>/<run>/`` (MCAP segments + run.mcap, steps.csv/jsonl, run.json).
+Abort, the end of the protocol, an error and Ctrl-C all end the same way: tension setpoints
+0, tip force 0, ``servo/release``, torque off, recording closed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped, WrenchStamped
+from nav_msgs.msg import Path as PathMsg
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import SetBool, Trigger
+
+from scan_ros import names
+from scan_ros.config import ConfigError, setting
+from scan_ros.experiments.protocols import ProtocolConfig, Step, build_steps
+from scan_ros.experiments.runner import (
+    ExperimentAbortedError,
+    Progress,
+    ProtocolRunner,
+    RigIO,
+    SettleConfig,
+    Snapshot,
+)
+from scan_ros.nodes import diagnostics as diag
+from scan_ros.nodes.parameters import declare_config, validate_changes
+from scan_ros.recording import SegmentedMcapWriter, StepLog, write_run_info
+
+RIG_KINDS = ('sim', 'bench')
+
+
+@dataclass
+class ExperimentConfig:
+    """How the experiment node runs a protocol (the protocol itself: ProtocolConfig)."""
+
+    rig: str = setting('sim', 'sim: the node applies tip forces through sim/tip_wrench; '
+                       'bench: it prompts the operator and waits for experiment/confirm',
+                       choices=RIG_KINDS, read_only=True)
+    output_dir: str = setting('', 'folder for run folders; empty = $SCAN_RUNS_DIR or '
+                              './scan_runs')
+    run_name: str = setting('', 'name of the next run folder; empty = <UTC time>_<protocol>')
+    autostart: bool = setting(False, 'start the protocol once the rig is ready, '
+                              'without waiting for experiment/start')
+    ready_timeout_s: float = setting(
+        30.0, 'give up a run if tensions (and tracked tip) do not arrive within this [s]',
+        low=0.5, high=600.0)
+    confirm_timeout_s: float = setting(
+        0.0, 'bench: abort if the operator does not confirm within this; 0 = wait [s]',
+        low=0.0, high=86400.0)
+    service_timeout_s: float = setting(
+        3.0, 'how long to wait for servo/release and servo/enable_torque [s]',
+        low=0.1, high=60.0)
+    enable_torque: bool = setting(True, 'switch servo torque on (servo/enable_torque) '
+                                  'before the first step')
+    record: bool = setting(True, 'record every topic of the run (MCAP) besides the step table')
+    status_period_s: float = setting(0.25, 'experiment/status and setpoint refresh period [s]',
+                                     low=0.02, high=10.0)
+
+
+def _now_s() -> float:
+    return time.monotonic()
+
+
+def _path_points(msg: PathMsg) -> np.ndarray:
+    return np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
+                     for p in msg.poses], dtype=float).reshape(-1, 3)
+
+
+class _Latest:
+    """Thread-safe latest measurements (filled by subscription callbacks)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.tensions: dict[str, float] = {}
+        self.tension_stamp: float | None = None
+        self.tip: np.ndarray | None = None
+        self.tip_stamp: float | None = None
+        self.backbone: np.ndarray | None = None
+        self.servo: dict[str, float] = {}
+        self.displacement: dict[str, float] = {}
+        self.model_tip: np.ndarray | None = None
+        self.model_backbone: np.ndarray | None = None
+        self.model_stamp: float | None = None
+
+    def snapshot(self) -> Snapshot:
+        with self.lock:
+            return Snapshot(
+                time_s=_now_s(), tensions_n=dict(self.tensions),
+                tension_stamp_s=self.tension_stamp,
+                tip_m=None if self.tip is None else self.tip.copy(), tip_stamp_s=self.tip_stamp,
+                backbone_m=None if self.backbone is None else self.backbone.copy(),
+                servo_positions_rad=dict(self.servo),
+                cable_displacements_m=dict(self.displacement),
+                model_tip_m=None if self.model_tip is None else self.model_tip.copy(),
+                model_backbone_m=None if self.model_backbone is None else
+                self.model_backbone.copy(),
+                model_stamp_s=self.model_stamp)
+
+
+class ExperimentNode(Node):
+    """Runs the configured protocol on ``experiment/start`` (or at once with autostart)."""
+
+    def __init__(self, namespace: str = names.DEFAULT_NAMESPACE, **kwargs: Any) -> None:
+        super().__init__('experiment_node', namespace=namespace, **kwargs)
+        self.config = declare_config(self, ExperimentConfig)
+        self.protocol_config = declare_config(self, ProtocolConfig)
+        self.settle_config = declare_config(self, SettleConfig)
+        self.protocol_config.check()
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.run_info_extra: dict[str, Any] = {}   # bringup adds e.g. the simulated truth
+        self.latest = _Latest()
+        self.last_run_dir: Path | None = None
+        self.last_error = ''
+        self.unsettled_steps = 0
+        self._progress = Progress('', 0, 0, float('nan'), 'idle')
+        self._thread: threading.Thread | None = None
+        self._abort = threading.Event()
+        self._confirm = threading.Event()
+        self._done = threading.Event()
+        self._setpoints: dict[str, float] = {c: 0.0 for c in names.CABLE_NAMES}
+        self._holding = False
+        self._state_lock = threading.Lock()
+
+        data = ReentrantCallbackGroup()
+        control = MutuallyExclusiveCallbackGroup()
+        self._clients_group = ReentrantCallbackGroup()
+        self.recording_group = ReentrantCallbackGroup()
+        sensor = qos_profile_sensor_data
+        self.create_subscription(JointState, names.TENSION, self._on_tension, sensor,
+                                 callback_group=data)
+        self.create_subscription(JointState, names.SERVO_STATE, self._on_servo, sensor,
+                                 callback_group=data)
+        self.create_subscription(JointState, names.CABLE_STATE, self._on_displacement, sensor,
+                                 callback_group=data)
+        self.create_subscription(PointStamped, names.CAMERA_TIP, self._on_tip, sensor,
+                                 callback_group=data)
+        self.create_subscription(PathMsg, names.CAMERA_BACKBONE, self._on_backbone, sensor,
+                                 callback_group=data)
+        self.create_subscription(PointStamped, names.MODEL_TIP, self._on_model_tip, 10,
+                                 callback_group=data)
+        self.create_subscription(PathMsg, names.MODEL_PATH, self._on_model_path, 10,
+                                 callback_group=data)
+        self._setpoint_pub = self.create_publisher(JointState, names.TENSION_SETPOINT, 10)
+        self._sim_wrench_pub = self.create_publisher(WrenchStamped, names.SIM_TIP_WRENCH, 10)
+        self._model_wrench_pub = self.create_publisher(WrenchStamped, names.MODEL_TIP_WRENCH, 10)
+        self._status_pub = self.create_publisher(String, names.EXPERIMENT_STATUS, 10)
+        self._prompt_pub = self.create_publisher(String, names.EXPERIMENT_PROMPT, 10)
+        self.create_service(Trigger, names.EXPERIMENT_START, self._on_start, callback_group=control)
+        self.create_service(Trigger, names.EXPERIMENT_ABORT, self._on_abort, callback_group=control)
+        self.create_service(Trigger, names.EXPERIMENT_CONFIRM, self._on_confirm,
+                            callback_group=control)
+        self._release = self.create_client(Trigger, names.SERVO_RELEASE,
+                                           callback_group=self._clients_group)
+        self._torque = self.create_client(SetBool, names.SERVO_TORQUE,
+                                          callback_group=self._clients_group)
+        self._diag = diag.DiagnosticsPublisher(self)
+        self.create_timer(self.config.status_period_s, self._tick, callback_group=control)
+        self.create_timer(1.0, self._publish_diagnostics, callback_group=control)
+        if self.config.autostart:
+            self._autostart_timer = self.create_timer(0.1, self._autostart, callback_group=control)
+
+    # -- parameters ---------------------------------------------------------------------------
+    def _check_parameters(self, params):
+        for cls in (ExperimentConfig, ProtocolConfig, SettleConfig):
+            result = validate_changes(cls, params)
+            if not result.successful:
+                return result
+        if self.running:
+            changing = ', '.join(sorted(p.name for p in params))
+            return SetParametersResult(
+                successful=False, reason=f'cannot change {changing} while a run is in progress')
+        return SetParametersResult(successful=True)
+
+    def _reload_parameters(self) -> None:
+        """Take the present parameter values (they may have been set since start-up)."""
+        from scan_ros.config import field_info
+        for cls, attr in ((ExperimentConfig, 'config'), (ProtocolConfig, 'protocol_config'),
+                          (SettleConfig, 'settle_config')):
+            values = {f.name: self.get_parameter(f.name).value for f, _ in field_info(cls)}
+            for f, default in field_info(cls):
+                if isinstance(default, list) and values[f.name] is None:
+                    values[f.name] = []
+            setattr(self, attr, cls(**values))
+        self.protocol_config.check()
+
+    # -- subscriptions --------------------------------------------------------------------------
+    def _on_tension(self, msg: JointState) -> None:
+        now = _now_s()
+        with self.latest.lock:
+            for name, value in zip(msg.name, msg.effort, strict=False):
+                self.latest.tensions[name] = float(value)
+            self.latest.tension_stamp = now
+
+    def _on_servo(self, msg: JointState) -> None:
+        with self.latest.lock:
+            for name, value in zip(msg.name, msg.position, strict=False):
+                self.latest.servo[name] = float(value)
+
+    def _on_displacement(self, msg: JointState) -> None:
+        with self.latest.lock:
+            for name, value in zip(msg.name, msg.position, strict=False):
+                self.latest.displacement[name] = float(value)
+
+    def _on_tip(self, msg: PointStamped) -> None:
+        now = _now_s()
+        with self.latest.lock:
+            self.latest.tip = np.array([msg.point.x, msg.point.y, msg.point.z])
+            self.latest.tip_stamp = now
+
+    def _on_backbone(self, msg: PathMsg) -> None:
+        points = _path_points(msg)
+        with self.latest.lock:
+            self.latest.backbone = points
+
+    def _on_model_tip(self, msg: PointStamped) -> None:
+        now = _now_s()
+        with self.latest.lock:
+            self.latest.model_tip = np.array([msg.point.x, msg.point.y, msg.point.z])
+            self.latest.model_stamp = now
+
+    def _on_model_path(self, msg: PathMsg) -> None:
+        points = _path_points(msg)
+        with self.latest.lock:
+            self.latest.model_backbone = points
+
+    # -- services ---------------------------------------------------------------------------
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def progress_state(self) -> Progress:
+        return self._progress
+
+    def _on_start(self, request, response):
+        ok, message = self.start()
+        response.success, response.message = ok, message
+        return response
+
+    def _on_abort(self, request, response):
+        response.success = self.running
+        response.message = 'aborting' if self.running else 'no run in progress'
+        self.abort()
+        return response
+
+    def _on_confirm(self, request, response):
+        waiting = self._progress.state == 'waiting_operator'
+        self._confirm.set()
+        response.success = waiting
+        response.message = 'confirmed' if waiting else 'nothing to confirm right now'
+        return response
+
+    def _autostart(self) -> None:
+        self.destroy_timer(self._autostart_timer)
+        ok, message = self.start()
+        if not ok:
+            self.get_logger().error(message)
+
+    # -- run control --------------------------------------------------------------------------
+    def start(self) -> tuple[bool, str]:
+        """Start a run in the background; (accepted, message)."""
+        with self._state_lock:
+            if self.running:
+                return False, 'a run is already in progress'
+            try:
+                self._reload_parameters()
+                steps = build_steps(self.protocol_config)
+            except ConfigError as exc:
+                return False, str(exc)
+            run_dir = self._new_run_dir()
+            self._abort.clear()
+            self._confirm.clear()
+            self._done.clear()
+            self.last_run_dir = run_dir
+            self.last_error = ''
+            self.unsettled_steps = 0
+            self._thread = threading.Thread(target=self._run, args=(steps, run_dir),
+                                            name='experiment', daemon=True)
+            self._thread.start()
+            return True, str(run_dir)
+
+    def abort(self) -> None:
+        self._abort.set()
+        self._confirm.set()
+
+    def wait_done(self, timeout_s: float | None = None) -> bool:
+        """Block until the run in progress has ended (True) or the timeout passed."""
+        return self._done.wait(timeout_s)
+
+    def _new_run_dir(self) -> Path:
+        base = self.config.output_dir or os.environ.get('SCAN_RUNS_DIR', '') or 'scan_runs'
+        name = self.config.run_name or (
+            datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ') + '_' +
+            self.protocol_config.protocol)
+        path = Path(base).expanduser().resolve() / name
+        k = 1
+        while path.exists():
+            k += 1
+            path = path.with_name(f'{name}_{k}')
+        return path
+
+    def _run(self, steps: list[Step], run_dir: Path) -> None:
+        info: dict[str, Any] = {
+            'protocol': self.protocol_config.protocol, 'state': 'running',
+            'started_utc': datetime.now(UTC).isoformat(),
+            'namespace': self.get_namespace(), 'rig': self.config.rig,
+            'experiment': asdict(self.config), 'protocol_config': asdict(self.protocol_config),
+            'settle': asdict(self.settle_config), 'steps': len(steps),
+            'step_labels': [s.label for s in steps], **self.run_info_extra}
+        io = _RosRigIO(self, run_dir, steps)
+        try:
+            run_dir.mkdir(parents=True, exist_ok=False)
+            write_run_info(run_dir, info)
+            io.open_recording(info)
+            self.get_logger().info(f'run {run_dir.name}: {len(steps)} steps, '
+                                   f'recording into {run_dir}')
+            io.wait_ready()
+            if self.config.enable_torque:
+                io.call_torque(True)
+            runner = ProtocolRunner(steps, io, self.settle_config)
+            runner.run()
+            info['state'] = 'finished'
+        except ExperimentAbortedError:
+            info['state'] = 'aborted'
+            self.get_logger().warning(f'run {run_dir.name} aborted')
+        except Exception as exc:  # noqa: BLE001 - reported, never kills the node
+            info['state'] = 'failed'
+            self.last_error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            info['error'] = self.last_error
+            self.get_logger().error(f'run {run_dir.name} failed: {self.last_error}')
+            self._set_progress(Progress(self.protocol_config.protocol, 0, len(steps),
+                                        float('nan'), 'failed', message=self.last_error))
+        finally:
+            try:
+                io.safe_stop()  # already done by the runner unless it never started
+            except Exception as stop_exc:  # noqa: BLE001
+                self.get_logger().error(f'safe stop failed: {stop_exc}')
+            info['finished_utc'] = datetime.now(UTC).isoformat()
+            info['steps_recorded'] = io.rows
+            info['unsettled_steps'] = self.unsettled_steps
+            try:
+                merged = io.close_recording()
+                info['recording'] = merged.name if merged else ''
+                info['messages'] = io.messages
+                write_run_info(run_dir, info)
+            except Exception as exc:  # noqa: BLE001
+                self.get_logger().error(f'closing the recording failed: {exc}')
+            self._done.set()
+
+    # -- outputs ------------------------------------------------------------------------------
+    def _set_progress(self, progress: Progress) -> None:
+        self._progress = progress
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        payload = self._progress.as_dict()
+        payload['run'] = str(self.last_run_dir or '')
+        try:
+            self._status_pub.publish(String(data=json.dumps(payload)))
+        except Exception:  # noqa: BLE001 - context going down
+            pass
+
+    def publish_setpoints(self, setpoints: dict[str, float], hold: bool = True) -> None:
+        self._setpoints = dict(setpoints)
+        self._holding = hold
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = list(setpoints)
+        msg.effort = [float(v) for v in setpoints.values()]
+        self._setpoint_pub.publish(msg)
+
+    def publish_tip_force(self, force_n: tuple[float, float, float], sim: bool) -> None:
+        msg = WrenchStamped()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = names.BASE_FRAME
+        msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = map(float, force_n)
+        if sim:
+            self._sim_wrench_pub.publish(msg)
+        self._model_wrench_pub.publish(msg)
+
+    def publish_prompt(self, text: str) -> None:
+        self._prompt_pub.publish(String(data=text))
+
+    def _tick(self) -> None:
+        self._publish_status()
+        if self.running and self._holding:
+            self.publish_setpoints(self._setpoints)  # refresh: a late subscriber sees it too
+
+    def _publish_diagnostics(self) -> None:
+        p = self._progress
+        if p.state == 'failed':
+            level, text = diag.ERROR, f'run failed: {self.last_error or p.message}'
+        elif self.unsettled_steps:
+            level, text = diag.WARN, f'{self.unsettled_steps} steps did not settle'
+        else:
+            level, text = diag.OK, p.state if not self.running else p.line()
+        self._diag.publish([diag.status(self._diag.name('protocol'), level, text, values={
+            'state': p.state, 'step': p.step, 'steps': p.steps, 'eta_s': round(p.eta_s, 1),
+            'run': str(self.last_run_dir or '')})])
+
+    # -- shutdown ---------------------------------------------------------------------------
+    def shutdown(self, executor=None, timeout_s: float = 10.0) -> None:
+        """Abort a run in progress and wait for its safe stop and the recording to close.
+
+        ``executor`` (not spinning any more, e.g. after Ctrl-C) is spun here so the safe
+        stop's service calls can complete.
+        """
+        if not self.running:
+            return
+        self.get_logger().warning('shutting down: aborting the run in progress')
+        self.abort()
+        deadline = time.monotonic() + timeout_s
+        while self.running and time.monotonic() < deadline:
+            if executor is not None:
+                try:
+                    executor.spin_once(timeout_sec=0.05)
+                except Exception:  # noqa: BLE001 - context already gone
+                    time.sleep(0.05)
+            else:
+                time.sleep(0.05)
+        if self._thread is not None:
+            self._thread.join(timeout=max(0.0, deadline - time.monotonic()))
+
+
+class _RosRigIO(RigIO):
+    """The runner's view of the rig, over the node's topics and services."""
+
+    def __init__(self, node: ExperimentNode, run_dir: Path, steps: list[Step]) -> None:
+        self.node = node
+        self.run_dir = run_dir
+        self.steps = steps
+        self.writer: SegmentedMcapWriter | None = None
+        self.recorder = None
+        self.log: StepLog | None = None
+        self.rows = 0
+        self._stopped = False
+
+    @property
+    def messages(self) -> int:
+        return self.writer.messages if self.writer else 0
+
+    # recording
+    def open_recording(self, info: dict[str, Any]) -> None:
+        if not self.node.config.record:
+            return
+        from scan_ros.recording.ros_recorder import TopicRecorder
+        self.writer = SegmentedMcapWriter(self.run_dir, metadata={
+            'protocol': info['protocol'], 'rig': info['rig'], 'started_utc': info['started_utc']})
+        self.writer.start_segment('prepare')
+        self.recorder = TopicRecorder(self.node, self.writer, rescan_period_s=0.5,
+                                      callback_group=self.node.recording_group)
+        self.recorder.scan()
+
+    def close_recording(self) -> Path | None:
+        if self.log is not None:
+            self.log.close()
+        if self.recorder is not None:
+            self.recorder.stop()
+        if self.writer is not None:
+            return self.writer.close(merge=True)
+        return None
+
+    # RigIO
+    def now(self) -> float:
+        return _now_s()
+
+    def wait(self, seconds: float) -> None:
+        if self.node._abort.wait(seconds):
+            raise ExperimentAbortedError()
+
+    def snapshot(self) -> Snapshot:
+        return self.node.latest.snapshot()
+
+    def set_tensions(self, setpoints_n: dict[str, float]) -> None:
+        self.node.publish_setpoints(setpoints_n)
+
+    def apply_tip_force(self, step: Step) -> None:
+        node = self.node
+        if node.config.rig == 'sim':
+            node.publish_tip_force(step.tip_force_n, sim=True)
+            return
+        if not step.prompt:
+            node.publish_tip_force(step.tip_force_n, sim=False)
+            return
+        node._confirm.clear()
+        node.publish_prompt(step.prompt)
+        node.get_logger().info(f'operator: {step.prompt} Then call experiment/confirm.')
+        timeout = node.config.confirm_timeout_s
+        start = time.monotonic()
+        while not node._confirm.wait(0.1):
+            if timeout > 0 and time.monotonic() - start > timeout:
+                raise TimeoutError(f'the operator did not confirm "{step.label}" within '
+                                   f'{timeout:.0f} s')
+        if node._abort.is_set():
+            raise ExperimentAbortedError()
+        node.publish_prompt('')
+        node.publish_tip_force(step.tip_force_n, sim=False)
+
+    def step_started(self, step: Step) -> None:
+        if self.writer is not None:
+            self.writer.start_segment(f'step{step.index + 1:03d}_{step.label}',
+                                      {'step': str(step.index + 1), 'label': step.label})
+        if self.recorder is not None:
+            self.recorder.scan()
+
+    def step_finished(self, step: Step, record: dict[str, Any]) -> None:
+        if self.log is None:
+            columns = [k for k, v in record.items()
+                       if not isinstance(v, (list, tuple, dict, np.ndarray)) and v is not None]
+            self.log = StepLog(self.run_dir, columns)
+        self.log.append(record)
+        self.rows += 1
+        if not record['settled']:
+            self.node.unsettled_steps += 1
+            self.node.get_logger().warning(
+                f'step {step.index + 1} ({step.label}) did not settle within '
+                f'{self.node.settle_config.settle_timeout_s:.1f} s; recorded anyway')
+
+    def progress(self, progress: Progress) -> None:
+        self.node._set_progress(progress)
+        if progress.state in ('running', 'finished'):
+            self.node.get_logger().info(progress.line())
+
+    def wait_ready(self) -> None:
+        """Wait until tensions (and the tracked tip when required) arrive."""
+        node = self.node
+        need_tip = node.settle_config.require_tip
+        deadline = time.monotonic() + node.config.ready_timeout_s
+        while True:
+            snap = self.snapshot()
+            missing = []
+            if snap.tension_stamp_s is None or not all(
+                    c in snap.tensions_n for c in names.CABLE_NAMES):
+                missing.append(f'{names.TENSION} (is tension_node running?)')
+            if need_tip and snap.tip_stamp_s is None:
+                missing.append(f'{names.CAMERA_TIP} (is camera_node running?)')
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'no {" and no ".join(missing)} within '
+                                   f'{node.config.ready_timeout_s:.0f} s')
+            self.wait(0.05)
+
+    def _call(self, client, request, what: str) -> bool:
+        node = self.node
+        timeout = node.config.service_timeout_s
+        if not client.wait_for_service(timeout_sec=min(timeout, 1.0)):
+            node.get_logger().warning(f'{what}: service {client.srv_name} not available')
+            return False
+        future = client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout):
+            node.get_logger().warning(f'{what}: no answer within {timeout:.1f} s')
+            return False
+        result = future.result()
+        ok = bool(getattr(result, 'success', False))
+        if not ok:
+            node.get_logger().warning(f'{what}: {getattr(result, "message", "refused")}')
+        return ok
+
+    def call_torque(self, enabled: bool) -> bool:
+        return self._call(self.node._torque, SetBool.Request(data=enabled),
+                          f'torque {"on" if enabled else "off"}')
+
+    def safe_stop(self) -> None:
+        if self._stopped:
+            return
+        self._stopped = True
+        node = self.node
+        if self.writer is not None:
+            try:
+                self.writer.start_segment('safe_stop')
+            except Exception:  # noqa: BLE001 - the recording may be closed already
+                pass
+        zero = {c: 0.0 for c in names.CABLE_NAMES}
+        node.publish_setpoints(zero, hold=False)
+        node.publish_tip_force((0.0, 0.0, 0.0), sim=node.config.rig == 'sim')
+        if node.config.rig == 'bench':
+            node.publish_prompt('Run over: remove the load from the tip.')
+        self._call(node._release, Trigger.Request(), 'release cables')
+        self._call(node._torque, SetBool.Request(data=False), 'torque off')
+        node.get_logger().info('rig left safe: setpoints 0, cables released, torque off')
+
+
+def _raise_interrupt(signum, frame):  # SIGTERM from launch -> the same path as Ctrl-C
+    raise KeyboardInterrupt
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    node = None
+    executor = MultiThreadedExecutor(num_threads=4)
+    try:
+        node = ExperimentNode()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as exc:
+        print(f'experiment_node: {exc}')
+    finally:
+        if node is not None:
+            node.shutdown(executor)
+            node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
