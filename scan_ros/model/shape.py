@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +24,8 @@ class Shape:
     cable_lengths_m: np.ndarray       # (2,) path length of cables a and b, base exit to anchor
     converged: bool = True
     iterations: int = 0
-    residual: float = 0.0             # max equilibrium residual [N or N·m]
+    residual: float = 0.0             # max equilibrium residual / tolerance
+    solver_state: Any = field(default=None, repr=False, compare=False)  # for warm starts
 
     @property
     def positions_m(self) -> np.ndarray:
