@@ -63,7 +63,7 @@ class ScanModel:
         self._knot_index = np.array(knots) - 1       # 0-based joint whose disk holds it
         lower = [0] + knots[:-1]                     # chord c spans joints lower+1 .. knots[c]
         chord_of_joint = np.zeros(n, dtype=int)
-        for c, (lo, hi) in enumerate(zip(lower, knots)):
+        for c, (lo, hi) in enumerate(zip(lower, knots, strict=True)):
             chord_of_joint[lo:hi] = c
         self._chord_of_joint = chord_of_joint
         self.n_segments = len(knots)
