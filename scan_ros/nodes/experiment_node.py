@@ -14,7 +14,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -34,7 +34,7 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from scan_ros import names
-from scan_ros.config import ConfigError, setting
+from scan_ros.config import ConfigError
 from scan_ros.experiments.protocols import ProtocolConfig, Step, build_steps
 from scan_ros.experiments.runner import (
     ExperimentAbortedError,
@@ -44,39 +44,10 @@ from scan_ros.experiments.runner import (
     SettleConfig,
     Snapshot,
 )
+from scan_ros.experiments.settings import ExperimentConfig
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.parameters import declare_config, validate_changes
 from scan_ros.recording import SegmentedMcapWriter, StepLog, write_run_info
-
-RIG_KINDS = ('sim', 'bench')
-
-
-@dataclass
-class ExperimentConfig:
-    """How the experiment node runs a protocol (the protocol itself: ProtocolConfig)."""
-
-    rig: str = setting('sim', 'sim: the node applies tip forces through sim/tip_wrench; '
-                       'bench: it prompts the operator and waits for experiment/confirm',
-                       choices=RIG_KINDS, read_only=True)
-    output_dir: str = setting('', 'folder for run folders; empty = $SCAN_RUNS_DIR or '
-                              './scan_runs')
-    run_name: str = setting('', 'name of the next run folder; empty = <UTC time>_<protocol>')
-    autostart: bool = setting(False, 'start the protocol once the rig is ready, '
-                              'without waiting for experiment/start')
-    ready_timeout_s: float = setting(
-        30.0, 'give up a run if tensions (and tracked tip) do not arrive within this [s]',
-        low=0.5, high=600.0)
-    confirm_timeout_s: float = setting(
-        0.0, 'bench: abort if the operator does not confirm within this; 0 = wait [s]',
-        low=0.0, high=86400.0)
-    service_timeout_s: float = setting(
-        3.0, 'how long to wait for servo/release and servo/enable_torque [s]',
-        low=0.1, high=60.0)
-    enable_torque: bool = setting(True, 'switch servo torque on (servo/enable_torque) '
-                                  'before the first step')
-    record: bool = setting(True, 'record every topic of the run (MCAP) besides the step table')
-    status_period_s: float = setting(0.25, 'experiment/status and setpoint refresh period [s]',
-                                     low=0.02, high=10.0)
 
 
 def _now_s() -> float:
