@@ -25,7 +25,7 @@ setup(
         'console_scripts': [
             'scan_model = scan_ros.cli.scan_model:main',
             'model_node = scan_ros.nodes.model_node:main',
-            'model_demo = scan_ros.cli.model_demo:main',
+            'scan_demo = scan_ros.cli.demo:main',
         ],
     },
 )

@@ -1,0 +1,107 @@
+"""model_node end to end in-process: tensions in, shape and diagnostics out."""
+
+import math
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PointStamped, PoseArray
+from nav_msgs.msg import Path
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import MarkerArray
+
+from scan_ros import names
+from scan_ros.config import config_path
+from scan_ros.nodes.model_node import ModelNode
+
+
+class Probe(Node):
+    def __init__(self, context):
+        super().__init__('probe', namespace=names.DEFAULT_NAMESPACE, context=context)
+        self.got = {k: [] for k in ('tip', 'frames', 'path', 'markers', 'angles', 'strain', 'diag')}
+        for key, kind, topic in (('tip', PointStamped, names.MODEL_TIP),
+                                 ('frames', PoseArray, names.MODEL_FRAMES),
+                                 ('path', Path, names.MODEL_PATH),
+                                 ('markers', MarkerArray, names.MODEL_MARKERS),
+                                 ('angles', JointState, names.MODEL_JOINT_ANGLES),
+                                 ('strain', Float64MultiArray, names.MODEL_STRAIN),
+                                 ('diag', DiagnosticArray, names.DIAGNOSTICS)):
+            self.create_subscription(kind, topic, self.got[key].append, 10)
+        self.tension = self.create_publisher(JointState, names.TENSION, qos_profile_sensor_data)
+
+    def send(self, a, b=0.0):
+        msg = JointState(name=list(names.CABLE_NAMES), effort=[a, b])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.tension.publish(msg)
+
+    def model_status(self):
+        for array in reversed(self.got['diag']):
+            for status in array.status:
+                if status.name == 'model_node: model':
+                    return status
+        return None
+
+
+def make(ros_context, overrides=()):
+    node = ModelNode(context=ros_context, parameter_overrides=list(overrides))
+    probe = Probe(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(probe)
+    return node, probe, ex
+
+
+def test_publishes_shape_for_each_sample(ros_context, spin):
+    node, probe, ex = make(ros_context)
+    assert spin(ex, lambda: probe.count_publishers(names.TENSION) > 0, 2.0)
+    spin(ex, lambda: node.count_subscribers(names.MODEL_TIP) > 0, 2.0)
+    probe.send(7.0)
+    assert spin(ex, lambda: probe.got['tip'] and probe.got['strain'] and probe.got['markers'], 5)
+    tip = probe.got['tip'][-1]
+    assert tip.header.frame_id == names.BASE_FRAME
+    assert tip.point.x > 0.02 and tip.point.z < 0.01
+    frames = probe.got['frames'][-1]
+    assert len(frames.poses) == 20 and len(probe.got['path'][-1].poses) == 20
+    angles = probe.got['angles'][-1]
+    assert abs(math.degrees(sum(angles.position)) - 172) < 10
+    assert len(probe.got['strain'][-1].data) == 19
+    # the last pose is the tip, oriented by the total bending angle about y
+    q = frames.poses[-1].orientation
+    assert 2 * math.atan2(q.y, q.w) == pytest.approx(sum(angles.position), abs=1e-9)
+    assert spin(ex, lambda: (s := probe.model_status()) is not None and s.level == DiagnosticStatus.OK,
+                3.0)
+    node.destroy_node()
+
+
+def test_strain_warn_error_and_failed_solve(ros_context, spin, tmp_path):
+    text = config_path('scan_manipulator.yaml').read_text()
+    low = tmp_path / 'low_limit.yaml'
+    low.write_text(text.replace('strain_limit: 0.05', 'strain_limit: 0.01'))
+    node, probe, ex = make(ros_context, [Parameter('model_file', value=str(low))])
+    spin(ex, lambda: node.count_subscribers(names.MODEL_TIP) > 0, 2.0)
+    probe.send(3.0)   # about 0.85 % strain: WARN (over 80 % of the 1 % limit)
+    assert spin(ex, lambda: (s := probe.model_status()) is not None and s.level == DiagnosticStatus.WARN, 4)
+    probe.send(6.0)   # about 1.8 %: ERROR
+    assert spin(ex, lambda: (s := probe.model_status()) is not None and s.level == DiagnosticStatus.ERROR
+                and 'over the limit' in s.message, 4)
+    probe.send(500.0)  # cannot be solved: ERROR, node alive
+    assert spin(ex, lambda: node.failures > 0, 4)
+    assert spin(ex, lambda: 'solve failed' in probe.model_status().message, 3)
+    count = len(probe.got['tip'])
+    probe.send(0.5)
+    assert spin(ex, lambda: len(probe.got['tip']) > count, 4)
+    assert spin(ex, lambda: probe.model_status().level == DiagnosticStatus.OK, 3)
+    node.destroy_node()
+
+
+def test_parameters_have_ranges(ros_context):
+    node = ModelNode(context=ros_context)
+    desc = node.describe_parameter('strain_warn_fraction')
+    assert desc.floating_point_range and desc.floating_point_range[0].to_value == 1.0
+    result = node.set_parameters([Parameter('strain_warn_fraction', value=3.0)])[0]
+    assert not result.successful
+    node.destroy_node()
