@@ -26,6 +26,9 @@ setup(
             'scan_model = scan_ros.cli.scan_model:main',
             'model_node = scan_ros.nodes.model_node:main',
             'scan_demo = scan_ros.cli.demo:main',
+            'experiment_node = scan_ros.nodes.experiment_node:main',
+            'bringup = scan_ros.nodes.bringup:main',
+            'scan_report = scan_ros.cli.scan_report:main',
         ],
     },
 )

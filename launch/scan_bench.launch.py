@@ -9,11 +9,12 @@ config/real_rig.yaml, installed to share/scan_ros/config). Ctrl-C reaches every 
 each node's own shutdown path leaves the rig safe (servo torque off, setpoints dropped).
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 PACKAGE = 'scan_ros'
 # executables (console_scripts of setup.py), started in this order
