@@ -1,0 +1,266 @@
+"""bringup: every scan_ros node in one process (multi-threaded executor).
+
+    bringup                                   # simulated rig, config/sim_rig.yaml, /scan
+    bringup --params-file config/real_rig.yaml --namespace scan2
+    bringup --autostart                       # run the configured protocol at once
+
+The parameter file's ``bringup`` section says which rig: ``rig: sim`` builds one
+:class:`SimulatedRig` (the file's ``sim`` section) that the simulated servo bus, load cells
+and camera all share, plus the node that applies ``sim/tip_wrench`` to it; ``rig: hardware``
+lets every node open its real device from its own section. Every node reads its section of
+the same file. Ctrl-C (or SIGTERM) aborts a run in progress (setpoints 0, cables released,
+torque off, recording closed), then each node's own shutdown path runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from scan_ros import names
+from scan_ros.config import ConfigError, config_path, load_section, setting
+
+RIGS = ('sim', 'hardware')
+NODES = ('tension_node', 'servo_node', 'camera_node', 'model_node', 'experiment_node')
+
+
+@dataclass
+class BringupConfig:
+    """The ``bringup`` section of a rig parameter file."""
+
+    rig: str = setting('sim', 'sim: every device on one simulated rig in this process; '
+                       'hardware: each node opens the real device of its section',
+                       choices=RIGS, read_only=True)
+    nodes: list = setting(list(NODES), 'nodes to start (a subset of the default list)')
+    threads: int = setting(6, 'threads of the multi-threaded executor', low=2, high=64)
+
+
+def load_bringup_config(path: str | os.PathLike) -> BringupConfig:
+    cfg = load_section(BringupConfig, path, 'bringup')
+    unknown = [n for n in cfg.nodes if n not in NODES]
+    if unknown:
+        raise ConfigError(f'{path} [bringup]: unknown node(s) {", ".join(unknown)} '
+                          f'(known: {", ".join(NODES)})')
+    return cfg
+
+
+def _overrides(values: dict[str, Any] | None) -> list:
+    from rclpy.parameter import Parameter
+    return [Parameter(k, value=v) for k, v in (values or {}).items()]
+
+
+class Bringup:
+    """Builds the nodes on one rclpy context; ``spin``/``start`` them, ``shutdown`` at the end.
+
+    ``overrides`` maps a node name to parameter values that win over the file (the demo
+    uses it); ``sim_overrides`` changes fields of the simulated rig's configuration.
+    """
+
+    def __init__(self, params_file: str | os.PathLike | None = None,
+                 namespace: str = names.DEFAULT_NAMESPACE, ros_args: list[str] | None = None,
+                 overrides: dict[str, dict[str, Any]] | None = None,
+                 sim_overrides: dict[str, Any] | None = None, context: Any = None) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.params_file = Path(params_file) if params_file else config_path('sim_rig.yaml')
+        if not self.params_file.is_file():
+            raise ConfigError(f'{self.params_file}: no such parameter file')
+        self.config = load_bringup_config(self.params_file)
+        self.namespace = namespace.strip('/') or names.DEFAULT_NAMESPACE
+        self.rig = None
+        self.nodes: dict[str, Any] = {}
+        self._own_context = context is None
+        self.context = context or Context()
+        self._overrides = overrides or {}
+        self._thread: threading.Thread | None = None
+        self._shut = False
+        if self._own_context:
+            args = ['--ros-args', '--params-file', str(self.params_file), *(ros_args or [])]
+            rclpy.init(args=args, context=self.context,
+                       signal_handler_options=_no_signal_handlers())
+        try:
+            if self.config.rig == 'sim':
+                self._make_rig(sim_overrides)
+            self._make_nodes()
+            self.executor = MultiThreadedExecutor(num_threads=self.config.threads,
+                                                  context=self.context)
+            for node in self.nodes.values():
+                self.executor.add_node(node)
+        except BaseException:
+            self.shutdown()
+            raise
+
+    # -- construction -------------------------------------------------------------------------
+    def _make_rig(self, sim_overrides: dict[str, Any] | None) -> None:
+        from dataclasses import replace
+
+        from scan_ros.hardware.sim.config import load_sim_config
+        from scan_ros.hardware.sim.world import SimulatedRig, set_shared_rig
+        cfg = load_sim_config(self.params_file)
+        if sim_overrides:
+            cfg = replace(cfg, **sim_overrides)
+        self.rig = SimulatedRig(cfg)
+        set_shared_rig(self.rig)
+
+    def _kwargs(self, name: str) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {'context': self.context, 'namespace': self.namespace}
+        if name in self._overrides:
+            kwargs['parameter_overrides'] = _overrides(self._overrides[name])
+        return kwargs
+
+    def _make_nodes(self) -> None:
+        sim = self.rig is not None
+        wanted = self.config.nodes
+        if 'tension_node' in wanted:
+            from scan_ros.nodes.tension_node import TensionNode
+            sensor = None
+            if sim:
+                from scan_ros.hardware.sim.backends import SimTensionSensor
+                sensor = SimTensionSensor(rig=self.rig)
+            self.nodes['tension_node'] = TensionNode(sensor=sensor, **self._kwargs('tension_node'))
+        if 'servo_node' in wanted:
+            from scan_ros.nodes.servo_node import ServoNode
+            bus = None
+            if sim:
+                from scan_ros.hardware.sim.backends import SimServoBus
+                bus = SimServoBus(rig=self.rig)
+            self.nodes['servo_node'] = ServoNode(bus=bus, **self._kwargs('servo_node'))
+        if 'camera_node' in wanted:
+            from scan_ros.nodes.camera_node import CameraNode
+            extra = {'shape_source': self.rig.shape} if sim else {}
+            self.nodes['camera_node'] = CameraNode(**extra, **self._kwargs('camera_node'))
+        if 'model_node' in wanted:
+            from scan_ros.nodes.model_node import ModelNode
+            self.nodes['model_node'] = ModelNode(**self._kwargs('model_node'))
+        if 'experiment_node' in wanted:
+            from scan_ros.nodes.experiment_node import ExperimentNode
+            node = ExperimentNode(**self._kwargs('experiment_node'))
+            node.run_info_extra['params_file'] = str(self.params_file)
+            node.run_info_extra['bringup_rig'] = self.config.rig
+            if sim:
+                truth = self.rig.model.params
+                node.run_info_extra['simulated_truth'] = {
+                    'youngs_modulus_pa': float(truth.youngs_modulus_pa),
+                    'friction_coefficient': float(truth.friction_coefficient),
+                    'cable_radius_m': float(truth.cable_radius_m)}
+            self.nodes['experiment_node'] = node
+        if sim:
+            from scan_ros.nodes.sim_rig_node import SimRigNode
+            self.nodes['sim_rig_node'] = SimRigNode(self.rig, **self._kwargs('sim_rig_node'))
+
+    @property
+    def experiment(self):
+        return self.nodes.get('experiment_node')
+
+    # -- running ------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Spin the executor in a background thread (for callers that keep the main one)."""
+        self._thread = threading.Thread(target=self._spin, name='bringup', daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+        try:
+            self.executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def spin(self) -> None:
+        """Spin in this thread until Ctrl-C / SIGTERM or the context shuts down."""
+        self._spin()
+
+    def shutdown(self) -> None:
+        """Abort a run, stop spinning, run every node's own safe shutdown (idempotent)."""
+        if self._shut:
+            return
+        self._shut = True
+        import rclpy
+        executor = getattr(self, 'executor', None)
+        exp = self.experiment
+        if exp is not None and exp.running:
+            if self._thread is not None and self._thread.is_alive():
+                exp.shutdown(None)          # the background executor serves its calls
+            else:
+                exp.shutdown(executor)
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        # servo first: torque off straight on the bus, whatever ROS is doing
+        for name in ('servo_node', 'tension_node', 'camera_node', 'model_node',
+                     'experiment_node', 'sim_rig_node'):
+            node = self.nodes.get(name)
+            if node is None:
+                continue
+            try:
+                stop = getattr(node, 'shutdown', None)
+                if callable(stop) and name != 'experiment_node':
+                    stop()
+                node.destroy_node()
+            except Exception as exc:  # noqa: BLE001 - keep shutting the others down
+                print(f'bringup: {name} shutdown: {exc}', file=sys.stderr)
+        if self.rig is not None:
+            from scan_ros.hardware.sim.world import set_shared_rig
+            set_shared_rig(None)
+        if self._own_context:
+            rclpy.try_shutdown(context=self.context)
+
+
+def _no_signal_handlers():
+    from rclpy.signals import SignalHandlerOptions
+    return SignalHandlerOptions.NO
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if '--ros-args' in argv:
+        i = argv.index('--ros-args')
+        argv, ros_args = argv[:i], argv[i + 1:]
+    parser = argparse.ArgumentParser(prog='bringup', description=__doc__.splitlines()[0])
+    parser.add_argument('--params-file', help='rig parameter file (default: config/sim_rig.yaml)')
+    parser.add_argument('--namespace', default=names.DEFAULT_NAMESPACE,
+                        help='namespace of every node (default: scan)')
+    parser.add_argument('--autostart', action='store_true',
+                        help='start the configured experiment at once')
+    args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, _interrupt)
+    overrides = {'experiment_node': {'autostart': True}} if args.autostart else None
+    bringup = None
+    code = 0
+    try:
+        bringup = Bringup(args.params_file, args.namespace, ros_args, overrides)
+        print(f'bringup: {bringup.config.rig} rig, namespace /{bringup.namespace}, '
+              f'nodes: {", ".join(bringup.nodes)}', flush=True)
+        bringup.spin()
+    except KeyboardInterrupt:
+        pass
+    except ConfigError as exc:
+        print(f'bringup: {exc}', file=sys.stderr)
+        code = 2
+    except Exception as exc:  # noqa: BLE001 - one line, no traceback; safe shutdown below
+        print(f'bringup: {type(exc).__name__}: {exc}', file=sys.stderr)
+        code = 1
+    finally:
+        if bringup is not None:
+            started = time.monotonic()
+            bringup.shutdown()
+            print(f'bringup: shut down in {time.monotonic() - started:.1f} s', flush=True)
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
