@@ -1,67 +1,168 @@
-"""The package's main job on the simulated default (provisional): the model node fed with a
-tension ramp, printing the predicted tip as it goes."""
+"""The package's main job on the simulated rig: the paper's free-bending experiment,
+then calibration and the report.
+
+    python -m scan_ros.cli.demo            # scripts/dev.sh demo; prints where the report is
+    python -m scan_ros.cli.demo --cycles 1 --output /tmp/runs
+
+Everything runs in this process through bringup: one simulated rig (whose manipulator is
+made to differ from the nominal model, as a real one does: --true-modulus-gpa,
+--true-friction) behind the simulated servos, load cells and camera; the servo node's
+tension controller follows the protocol's setpoints, the camera tracks the tip, the model
+node predicts it and the experiment node records every topic and one row per step. The
+recorded run is then calibrated (E and friction) and reported. Ctrl-C aborts cleanly: the
+rig is left safe and the partial recording stays readable.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
 import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
 
-import rclpy
-from geometry_msgs.msg import PointStamped
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import JointState
+# Settling for the simulated rig: its noise is known (5 mN on the load cells, sub-pixel
+# camera), so the windows can be short; the bench file uses longer ones.
+DEMO_SETTLE = {'settle_window_s': 0.35, 'min_dwell_s': 0.3, 'settle_timeout_s': 8.0,
+               'tension_tolerance_n': 0.05, 'tension_spread_n': 0.06,
+               'tip_tolerance_m': 3e-4, 'poll_period_s': 0.02}
 
-from scan_ros import names
-from scan_ros.nodes.model_node import ModelNode
+
+@dataclass
+class DemoResult:
+    run_dir: Path
+    report_dir: Path | None
+    state: str
+    steps: int
+    run_s: float              # protocol start to the recording closed
+    report_s: float
+    total_s: float
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
+             step_n: float = 0.5, true_modulus_pa: float = 60e9, true_friction: float = 0.10,
+             run_name: str = '', settle: dict[str, Any] | None = None, report: bool = True,
+             namespace: str = 'scan', say: Callable[[str], None] = print,
+             sim_overrides: dict[str, Any] | None = None) -> DemoResult:
+    """Free bending on the simulated rig, then calibration and report (see module docs)."""
+    from scan_ros.experiments.report import make_report
+    from scan_ros.nodes.bringup import Bringup
+
+    t0 = time.monotonic()
+    exp_params: dict[str, Any] = {
+        'rig': 'sim', 'protocol': 'free_bending', 'output_dir': str(Path(output).resolve()),
+        'run_name': run_name, 'cycles': int(cycles), 'tension_max_n': float(max_tension_n),
+        'tension_step_n': float(step_n), 'autostart': False}
+    exp_params.update(DEMO_SETTLE)
+    exp_params.update(settle or {})
+    sim = {'youngs_modulus_pa': float(true_modulus_pa),
+           'friction_coefficient': float(true_friction)}
+    sim.update(sim_overrides or {})
+    bringup = Bringup(namespace=namespace, overrides={'experiment_node': exp_params},
+                      sim_overrides=sim)
+    state, run_dir, started = 'failed', None, time.monotonic()
+    try:
+        bringup.start()
+        exp = bringup.experiment
+        ok, message = exp.start()
+        if not ok:
+            raise RuntimeError(f'the experiment did not start: {message}')
+        run_dir = Path(message)
+        started = time.monotonic()
+        say(f'demo: free bending on the simulated rig (true E {true_modulus_pa / 1e9:.1f} GPa, '
+            f'friction {true_friction:.3f}); recording into {run_dir}')
+        last = None
+        while not exp.wait_done(0.25):
+            p = exp.progress_state
+            if p.state in ('running', 'waiting_operator') and p.step != last:
+                last = p.step
+                left = f'{p.eta_s:5.0f} s left' if math.isfinite(p.eta_s) else ''
+                say(f'  step {p.step:2d} of {p.steps}  {p.label:18s} {left}')
+        state = exp.progress_state.state
+        if exp.last_error:
+            raise RuntimeError(exp.last_error)
+    finally:
+        bringup.shutdown()
+    run_s = time.monotonic() - started
+    from scan_ros.recording import read_run_info
+    info = read_run_info(run_dir) if run_dir else {}
+    state = info.get('state', state)
+    report_dir, summary, r0 = None, {}, time.monotonic()
+    if report and state == 'finished':
+        say('demo: calibrating E and friction on the recorded steps and writing the report')
+        report_dir = make_report([run_dir])
+        import json
+        summary = json.loads((report_dir / 'summary.json').read_text())
+    return DemoResult(run_dir, report_dir, state, int(info.get('steps_recorded', 0)), run_s,
+                      time.monotonic() - r0, time.monotonic() - t0, summary)
+
+
+def _print_summary(result: DemoResult) -> None:
+    s = result.summary
+    cal, tip, truth = s.get('calibration', {}), s.get('tip_error', {}), s.get('simulated_truth',
+                                                                               {})
+    if cal:
+        print(f"  Young's modulus  fitted {cal['youngs_modulus_pa'] / 1e9:6.2f} GPa   "
+              f"true {truth.get('youngs_modulus_pa', math.nan) / 1e9:6.2f} GPa   "
+              f"nominal {s['starting_parameters']['youngs_modulus_pa'] / 1e9:.1f} GPa")
+        print(f"  friction         fitted {cal['friction_coefficient']:6.4f}       "
+              f"true {truth.get('friction_coefficient', math.nan):6.4f}       "
+              f"nominal {s['starting_parameters']['friction_coefficient']:.3f}")
+    if tip:
+        print(f"  tip error        {tip['mean_mm']:.3f} ± {tip['std_mm']:.3f} mm "
+              f"({tip['mean_percent_of_length']:.2f} % ± {tip['std_percent_of_length']:.2f} % "
+              f"of {tip['length_mm']:.0f} mm); paper 0.41 ± 0.24 mm")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='scan_demo', description=__doc__.splitlines()[0])
-    parser.add_argument('--max-tension', type=float, default=7.0, help='ramp end [N]')
-    parser.add_argument('--step', type=float, default=0.5, help='ramp step [N]')
+    parser.add_argument('--output', default='scan_runs', help='folder for the run (default: '
+                        './scan_runs)')
+    parser.add_argument('--cycles', type=int, default=3, help='loading cycles (paper: 3)')
+    parser.add_argument('--max-tension', type=float, default=4.0, help='top tension [N]')
+    parser.add_argument('--step', type=float, default=0.5, help='tension step [N]')
+    parser.add_argument('--true-modulus-gpa', type=float, default=60.0,
+                        help="the simulated manipulator's Young's modulus [GPa]")
+    parser.add_argument('--true-friction', type=float, default=0.10,
+                        help="the simulated manipulator's knot friction")
+    parser.add_argument('--no-report', action='store_true', help='skip calibration and report')
     args = parser.parse_args(argv)
-    if not (args.step > 0 and args.max_tension >= 0):
-        print('scan_demo: error: --step must be > 0 and --max-tension >= 0', file=sys.stderr)
+    problems = []
+    if not 1 <= args.cycles <= 100:
+        problems.append('--cycles must be 1 - 100')
+    if not (0 < args.step <= args.max_tension <= 10):
+        problems.append('need 0 < --step <= --max-tension <= 10 N')
+    if not 10 <= args.true_modulus_gpa <= 300:
+        problems.append('--true-modulus-gpa must be 10 - 300')
+    if not 0 <= args.true_friction < 1:
+        problems.append('--true-friction must be 0 - 1')
+    if problems:
+        print(f'scan_demo: error: {"; ".join(problems)}', file=sys.stderr)
         return 2
-    rclpy.init()
-    model = ModelNode()
-    probe = rclpy.create_node('scan_demo', namespace=names.DEFAULT_NAMESPACE)
-    tips: list[PointStamped] = []
-    probe.create_subscription(PointStamped, names.MODEL_TIP, tips.append, 10)
-    pub = probe.create_publisher(JointState, names.TENSION, qos_profile_sensor_data)
-    executor = SingleThreadedExecutor()
-    executor.add_node(model)
-    executor.add_node(probe)
+    from scan_ros.config import ConfigError
+    from scan_ros.experiments.report import ReportError
     try:
-        steps = int(math.floor(args.max_tension / args.step + 1e-9))
-        print(f"{'T [N]':>6} {'tip x [mm]':>10} {'tip z [mm]':>10} {'angle [deg]':>11}")
-        for i in range(steps + 1):
-            tension = i * args.step
-            msg = JointState(name=[names.CABLE_NAMES[0]], effort=[tension])
-            msg.header.stamp = probe.get_clock().now().to_msg()
-            count = len(tips)
-            pub.publish(msg)
-            for _ in range(500):
-                executor.spin_once(timeout_sec=0.01)
-                if len(tips) > count:
-                    break
-            if len(tips) == count:
-                print(f'scan_demo: error: no prediction for {tension} N', file=sys.stderr)
-                return 1
-            tip = tips[-1].point
-            angle = model._shape.bending_angle_rad if model._shape is not None else float('nan')
-            print(f'{tension:6.2f} {tip.x * 1e3:10.3f} {tip.z * 1e3:10.3f} '
-                  f'{math.degrees(angle):11.2f}')
+        result = run_demo(args.output, cycles=args.cycles, max_tension_n=args.max_tension,
+                          step_n=args.step, true_modulus_pa=args.true_modulus_gpa * 1e9,
+                          true_friction=args.true_friction, report=not args.no_report)
     except KeyboardInterrupt:
-        pass
-    finally:
-        executor.shutdown()
-        model.destroy_node()
-        probe.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        print('scan_demo: interrupted; the rig was left safe and the partial recording is '
+              f'readable under {Path(args.output).resolve()}', file=sys.stderr)
+        return 130
+    except (ConfigError, ReportError, RuntimeError, OSError) as exc:
+        print(f'scan_demo: {exc}', file=sys.stderr)
+        return 1
+    print(f'demo: {result.state}: {result.steps} steps in {result.run_s:.1f} s, report '
+          f'{result.report_s:.1f} s, total {result.total_s:.1f} s')
+    _print_summary(result)
+    print(f'run:    {result.run_dir}')
+    if result.report_dir:
+        print(f'report: {result.report_dir}')
+        print(f'        {result.report_dir / "summary.md"}')
+    return 0 if result.state == 'finished' else 1
 
 
 if __name__ == '__main__':
