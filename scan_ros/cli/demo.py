@@ -19,9 +19,10 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 # Settling for the simulated rig: its noise is known (5 mN on the load cells, sub-pixel
 # camera), so the windows can be short; the bench file uses longer ones.
