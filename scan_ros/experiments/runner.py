@@ -39,7 +39,8 @@ class SettleConfig:
         20.0, 'record the step anyway (flagged unsettled) after this long [s]',
         low=0.5, high=600.0)
     tension_tolerance_n: float = setting(
-        0.08, 'largest |mean tension - setpoint| of a settled step [N]', low=0.001, high=5.0)
+        0.08, 'largest difference of the window-mean tension from the setpoint [N]',
+        low=0.001, high=5.0)
     tension_spread_n: float = setting(
         0.08, 'largest peak-to-peak tension within the window [N]', low=0.001, high=5.0)
     tip_tolerance_m: float = setting(
