@@ -91,3 +91,16 @@ def test_parameter_file_sections_load_for_each_node():
     assert exp.rig == 'bench'
     assert proto.protocol in ('free_bending', 'stiffness')
     assert settle.settle_timeout_s > settle.settle_window_s
+
+
+def test_every_experiment_and_bringup_parameter_is_documented():
+    from scan_ros.config import field_info
+    from scan_ros.experiments.protocols import ProtocolConfig
+    from scan_ros.experiments.runner import SettleConfig
+    from scan_ros.experiments.settings import ExperimentConfig
+    from scan_ros.nodes.bringup import BringupConfig
+    docs = (ROOT / 'docs' / 'interfaces.md').read_text()
+    section = docs[docs.index('### experiment_node'):]
+    for cls in (ExperimentConfig, ProtocolConfig, SettleConfig, BringupConfig):
+        for f, _ in field_info(cls):
+            assert f'| `{f.name}` |' in section, f'{cls.__name__}.{f.name} not in docs'
