@@ -154,7 +154,7 @@ class Bringup:
                     'cable_radius_m': float(truth.cable_radius_m)}
             self.nodes['experiment_node'] = node
         if sim:
-            from scan_ros.nodes.sim_rig_node import SimRigNode
+            from scan_ros.nodes.sim_rig_node import SimRigNode  # the rig's sim/tip_wrench
             self.nodes['sim_rig_node'] = SimRigNode(self.rig, **self._kwargs('sim_rig_node'))
 
     @property
