@@ -72,7 +72,11 @@ def load_experiment_settings(path: str | os.PathLike, node_name: str = NODE_NAME
         raise ConfigError(f'{path}: expected a mapping of node names')
     known = {f.name for cls in SETTINGS_CLASSES for f in dataclasses.fields(cls)}
     merged: dict = {}
-    for key in ('/**', node_name, '/' + node_name):
+    # '/**' first, then the node's own sections ('experiment_node', '/**/experiment_node',
+    # '/scan/experiment_node', ...), which win
+    keys = ['/**'] + [k for k in data if isinstance(k, str) and k != '/**'
+                      and k.rstrip('/').split('/')[-1] == node_name]
+    for key in keys:
         section = data.get(key)
         if not isinstance(section, dict):
             continue

@@ -237,6 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--autostart', action='store_true',
                         help='start the configured experiment at once')
     args = parser.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
     signal.signal(signal.SIGTERM, _interrupt)
     overrides = {'experiment_node': {'autostart': True}} if args.autostart else None
     bringup = None

@@ -582,6 +582,7 @@ def _raise_interrupt(signum, frame):  # SIGTERM from launch -> the same path as 
 
 def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None
     executor = MultiThreadedExecutor(num_threads=4)

@@ -132,6 +132,8 @@ class TopicRecorder:
         self.counts.setdefault(topic, 0)
 
         def callback(data: bytes, info: dict) -> None:
+            if self._stopped:
+                return
             stamp = info.get('source_timestamp') if isinstance(info, dict) else None
             if self._writer.write(topic, type_name, data, publish_time_ns=stamp,
                                   qos_profiles=qos_text):
@@ -141,14 +143,13 @@ class TopicRecorder:
                                               callback_group=self._group)
 
     def stop(self) -> None:
-        """Stop recording: no more scans, subscriptions destroyed."""
+        """Stop recording: no more scans, incoming messages are dropped.
+
+        The subscriptions stay until the node is destroyed: destroying them here, from the
+        protocol thread while a multi-threaded executor may be taking a message from one of
+        them, races with the executor.
+        """
         with self._lock:
             self._stopped = True
             if self._timer is not None:
-                self._node.destroy_timer(self._timer)
-                self._timer = None
-            for sub in self._subs.values():
-                try:
-                    self._node.destroy_subscription(sub)
-                except Exception:  # the node may already be destroyed at shutdown
-                    pass
+                self._timer.cancel()
