@@ -49,6 +49,10 @@ class SettleConfig:
     require_tip: bool = setting(True, 'a step settles only with tracked tip samples')
     poll_period_s: float = setting(0.02, 'how often the runner looks at the measurements [s]',
                                    low=0.001, high=1.0)
+    tension_rate_n_s: float = setting(
+        2.0, 'setpoints move to a step\'s tension at this rate, so the tension controller '
+        'approaches it from one side (an overshoot would reverse the cable and make the '
+        'knots stick); 0 = jump [N/s]', low=0.0, high=100.0)
 
 
 @dataclass
@@ -223,6 +227,7 @@ class ProtocolRunner:
         self.records: list[dict[str, Any]] = []
         self.state = 'idle'
         self._durations: list[float] = []
+        self._setpoints: dict[str, float] = {}
 
     @property
     def protocol(self) -> str:
@@ -264,7 +269,7 @@ class ProtocolRunner:
         self._report(number, 'running', step.label)
         io.step_started(step)
         t0_wall = self._wall()
-        io.set_tensions(step.tensions_n)
+        self._ramp(step.tensions_n)
         if step.prompt:
             self._report(number, 'waiting_operator', step.label, step.prompt)
         io.apply_tip_force(step)
@@ -288,6 +293,24 @@ class ProtocolRunner:
         self._durations.append(self._wall() - t0_wall)
         io.step_finished(step, record)
         return record
+
+    def _ramp(self, target: dict[str, float]) -> None:
+        """Move the setpoints from the previous step's to ``target`` at the set rate."""
+        io, rate = self.io, self.cfg.tension_rate_n_s
+        start = {c: self._setpoints.get(c, 0.0) for c in target}
+        span = max((abs(target[c] - start[c]) for c in target), default=0.0)
+        if rate > 0 and span > 0:
+            duration = span / rate
+            t0 = io.now()
+            while True:
+                k = min((io.now() - t0) / duration, 1.0)
+                io.set_tensions({c: start[c] + k * (target[c] - start[c]) for c in target})
+                if k >= 1.0:
+                    break
+                io.wait(self.cfg.poll_period_s)
+        else:
+            io.set_tensions(target)
+        self._setpoints = dict(target)
 
     def _record(self, step: Step, snap: Snapshot, stats: dict[str, Any], settled: bool,
                 settle_time_s: float, t0_wall: float) -> dict[str, Any]:
