@@ -209,11 +209,16 @@ def plot_tip_paths(path: Path, rows, tips_fit, shapes_fit, tips_nominal) -> None
     _save(fig, path)
 
 
-def plot_tip_error(path: Path, rows, errors_fit, errors_nominal) -> None:
+def plot_tip_error(path: Path, rows, errors_fit, errors_nominal, clean=None) -> None:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.0, 3.6))
     steps = np.array([r.get('step', i + 1) for i, r in enumerate(rows)])
-    ax.bar(steps, errors_fit * 1e3, color='tab:red', alpha=0.8, label='fitted model')
+    clean = np.ones(len(rows), dtype=bool) if clean is None else np.asarray(clean)
+    ax.bar(steps[clean], errors_fit[clean] * 1e3, color='tab:red', alpha=0.8,
+           label='fitted model')
+    if not clean.all():
+        ax.bar(steps[~clean], errors_fit[~clean] * 1e3, color='none', edgecolor='tab:red',
+               hatch='///', label='fitted model, step overshot (not fitted)')
     ax.plot(steps, errors_nominal * 1e3, 'k.', ms=4, label='starting parameters')
     mean, std = _mean_std(errors_fit)
     if math.isfinite(mean):
@@ -383,7 +388,12 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
         summary['simulated_truth'] = truth
     fitted = start
     if free:
-        fit = fit_model(free, start)
+        # steps where the tension controller overshot reversed the cable: the knots then
+        # hold a shape of the other friction branch, which the model (one sliding
+        # direction per step) cannot represent; fit on the others when enough remain
+        clean = [r for r in free if not r.get('overshoot')]
+        fit_rows = clean if len(clean) >= max(5, len(free) // 3) else free
+        fit = fit_model(fit_rows, start)
         fitted = fit.params
         tips_fit, shapes_fit = predict(fitted, free)
         tips_nom, _ = predict(start, free)
@@ -391,21 +401,26 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
         err_nom = tip_errors_m(free, tips_nom)
         mean, std = _mean_std(err_fit)
         mean0, std0 = _mean_std(err_nom)
+        clean_mask = np.array([not r.get('overshoot') for r in free])
+        mean_c, std_c = _mean_std(err_fit[clean_mask])
         length_mm = PAPER_FLEXIBLE_LENGTH_MM
         summary['calibration'] = {
             'youngs_modulus_pa': fit.youngs_modulus_pa,
             'friction_coefficient': fit.friction_coefficient,
             'samples': fit.samples, 'success': fit.success, 'message': fit.message,
-            'evaluations': fit.evaluations}
+            'evaluations': fit.evaluations,
+            'excluded_overshoot_steps': len(free) - len(fit_rows)}
         summary['tip_error'] = {
             'mean_mm': mean * 1e3, 'std_mm': std * 1e3, 'max_mm': float(np.nanmax(err_fit)) * 1e3,
             'mean_percent_of_length': mean * 1e3 / length_mm * 100,
             'std_percent_of_length': std * 1e3 / length_mm * 100,
             'length_mm': length_mm,
             'starting_parameters_mean_mm': mean0 * 1e3, 'starting_parameters_std_mm': std0 * 1e3,
+            'without_overshoot_mean_mm': mean_c * 1e3, 'without_overshoot_std_mm': std_c * 1e3,
+            'overshoot_steps': int(np.count_nonzero(~clean_mask)),
             'per_step_mm': [None if not math.isfinite(e) else e * 1e3 for e in err_fit]}
         plot_tip_paths(out / PLOTS[0], free, tips_fit, shapes_fit, tips_nom)
-        plot_tip_error(out / PLOTS[1], free, err_fit, err_nom)
+        plot_tip_error(out / PLOTS[1], free, err_fit, err_nom, clean_mask)
         plot_loading_unloading(out / PLOTS[2], free, tips_fit)
     else:
         for name in PLOTS[:3]:
@@ -464,12 +479,21 @@ def summary_markdown(s: dict[str, Any]) -> str:
             f"{p['friction_coefficient']:.2f} |" +
             (f' {mu_true:.4f} |' if mu_true is not None else (' |' if truth else '')))
         lines += ['', f"Fit: {cal['samples']} steps, {cal['evaluations']} evaluations, "
-                  f"{'converged' if cal['success'] else 'NOT converged'} ({cal['message']}).", '',
+                  f"{'converged' if cal['success'] else 'NOT converged'} ({cal['message']})"
+                  + (f"; {cal['excluded_overshoot_steps']} steps left out because the tension "
+                     'controller overshot their setpoint (the cable reversed, so the knots '
+                     'held a shape of the other friction branch)'
+                     if cal.get('excluded_overshoot_steps') else '') + '.', '',
                   '## Tip error', '',
                   '| | mean ± std [mm] | % of the flexible length |',
                   '|---|---|---|',
                   f"| this run, fitted model | {tip['mean_mm']:.3f} ± {tip['std_mm']:.3f} | "
                   f"{tip['mean_percent_of_length']:.3f} % ± {tip['std_percent_of_length']:.3f} % |",
+                  f"| this run, fitted model, steps without overshoot "
+                  f"({s['free_bending_steps'] - tip['overshoot_steps']}) | "
+                  f"{tip['without_overshoot_mean_mm']:.3f} ± "
+                  f"{tip['without_overshoot_std_mm']:.3f} | "
+                  f"{tip['without_overshoot_mean_mm'] / tip['length_mm'] * 100:.3f} % |",
                   f"| this run, starting parameters | {tip['starting_parameters_mean_mm']:.3f} ± "
                   f"{tip['starting_parameters_std_mm']:.3f} | "
                   f"{tip['starting_parameters_mean_mm'] / tip['length_mm'] * 100:.3f} % |",

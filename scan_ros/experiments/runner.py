@@ -53,6 +53,16 @@ class SettleConfig:
         2.0, 'setpoints move to a step\'s tension at this rate, so the tension controller '
         'approaches it from one side (an overshoot would reverse the cable and make the '
         'knots stick); 0 = jump [N/s]', low=0.0, high=100.0)
+    overshoot_tolerance_n: float = setting(
+        0.05, 'a step whose tension went further than this past its setpoint (so the cable '
+        'reversed) is flagged overshoot; the report fits the model without such steps [N]',
+        low=0.0, high=5.0)
+    approach_band_n: float = setting(
+        0.2, 'the last part of each setpoint change, taken at approach_rate_n_s [N]',
+        low=0.0, high=10.0)
+    approach_rate_n_s: float = setting(
+        0.5, 'setpoint rate over the last approach_band_n; 0 = jump [N/s]',
+        low=0.0, high=100.0)
 
 
 @dataclass
@@ -228,6 +238,8 @@ class ProtocolRunner:
         self.state = 'idle'
         self._durations: list[float] = []
         self._setpoints: dict[str, float] = {}
+        self._approach: dict[str, tuple[float, float]] = {}
+        self._overshoot: dict[str, float] = {}
 
     @property
     def protocol(self) -> str:
@@ -280,6 +292,7 @@ class ProtocolRunner:
         while True:
             snap = io.snapshot()
             detector.add(snap)
+            self._track(snap)
             now = snap.time_s
             if detector.settled(now):
                 settled = True
@@ -294,22 +307,50 @@ class ProtocolRunner:
         io.step_finished(step, record)
         return record
 
+    def _track(self, snap: Snapshot) -> None:
+        """Largest excursion of each cable's tension beyond its target, in the direction the
+        setpoint moved (an overshoot makes the controller reverse the cable)."""
+        for cable, (direction, target) in self._approach.items():
+            value = snap.tensions_n.get(cable)
+            if value is None or direction == 0:
+                continue
+            excess = direction * (value - target)
+            if excess > self._overshoot.get(cable, 0.0):
+                self._overshoot[cable] = excess
+
     def _ramp(self, target: dict[str, float]) -> None:
-        """Move the setpoints from the previous step's to ``target`` at the set rate."""
-        io, rate = self.io, self.cfg.tension_rate_n_s
+        """Move the setpoints from the previous step's to ``target``: at
+        ``tension_rate_n_s``, and at ``approach_rate_n_s`` over the last ``approach_band_n``
+        so the tension controller arrives from one side without overshooting."""
+        io, cfg = self.io, self.cfg
         start = {c: self._setpoints.get(c, 0.0) for c in target}
+        self._approach = {c: (float(np.sign(round(target[c] - start[c], 9))), target[c])
+                          for c in target}
+        self._overshoot = {c: 0.0 for c in target}
         span = max((abs(target[c] - start[c]) for c in target), default=0.0)
-        if rate > 0 and span > 0:
-            duration = span / rate
-            t0 = io.now()
-            while True:
-                k = min((io.now() - t0) / duration, 1.0)
-                io.set_tensions({c: start[c] + k * (target[c] - start[c]) for c in target})
-                if k >= 1.0:
-                    break
-                io.wait(self.cfg.poll_period_s)
-        else:
+        if cfg.tension_rate_n_s <= 0 or span <= 0:
             io.set_tensions(target)
+            self._setpoints = dict(target)
+            return
+        fast = max(span - cfg.approach_band_n, 0.0)
+        slow = span - fast
+        t_fast = fast / cfg.tension_rate_n_s
+        t_slow = slow / cfg.approach_rate_n_s if cfg.approach_rate_n_s > 0 else 0.0
+        t0 = io.now()
+        while True:
+            t = io.now() - t0
+            if t < t_fast:
+                done = cfg.tension_rate_n_s * t
+            elif t < t_fast + t_slow:
+                done = fast + cfg.approach_rate_n_s * (t - t_fast)
+            else:
+                done = span
+            k = min(done / span, 1.0)
+            io.set_tensions({c: start[c] + k * (target[c] - start[c]) for c in target})
+            if k >= 1.0:
+                break
+            io.wait(cfg.poll_period_s)
+            self._track(io.snapshot())
         self._setpoints = dict(target)
 
     def _record(self, step: Step, snap: Snapshot, stats: dict[str, Any], settled: bool,
@@ -328,6 +369,10 @@ class ProtocolRunner:
             rec[f'tension_{cable}_n'] = mean
             rec[f'tension_{cable}_std_n'] = std
         rec.update(_xyz('tip', stats['tip']))
+        for cable in step.tensions_n:
+            rec[f'tension_{cable}_overshoot_n'] = float(self._overshoot.get(cable, 0.0))
+        rec['overshoot'] = any(v > self.cfg.overshoot_tolerance_n
+                               for v in self._overshoot.values())
         rec['tip_samples'] = stats['tip_samples']
         rec['tension_samples'] = stats['tension_samples']
         rec.update(_xyz('model_tip', snap.model_tip_m))
@@ -344,17 +389,3 @@ class ProtocolRunner:
         rec['model_backbone_m'] = None if snap.model_backbone_m is None else \
             np.asarray(snap.model_backbone_m)
         return rec
-
-
-def record_columns(cables: tuple[str, ...], servos: tuple[str, ...] = ()) -> list[str]:
-    """The scalar columns of ``steps.csv`` for these cables and servo names."""
-    cols = ['step', 'index', 'label', 'protocol', 'cycle', 'direction', 'sliding', 'settled',
-            'settle_time_s', 'start_unix_s', 'end_unix_s', 'force_x_n', 'force_y_n',
-            'force_z_n']
-    for cable in cables:
-        cols += [f'setpoint_{cable}_n', f'tension_{cable}_n', f'tension_{cable}_std_n']
-    cols += ['tip_x_m', 'tip_y_m', 'tip_z_m', 'tip_samples', 'tension_samples',
-             'model_tip_x_m', 'model_tip_y_m', 'model_tip_z_m', 'tip_error_m']
-    cols += [f'servo_{s}_rad' for s in servos]
-    cols += [f'displacement_{c}_m' for c in cables]
-    return cols
