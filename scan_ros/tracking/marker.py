@@ -1,0 +1,120 @@
+"""Find a coloured tip marker (a painted bead) by hue, coarse-to-fine.
+
+The whole frame is searched at reduced resolution (cheap at 1080p), then the best blob is
+measured at full resolution in a small window: its centroid and its area. A blob much
+smaller than the bead's expected size is a partly hidden marker and is not trusted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+# hue of each marker colour [deg, 0-360]
+MARKER_HUE_DEG = {'red': 0.0, 'orange': 30.0, 'yellow': 58.0, 'green': 125.0,
+                  'cyan': 185.0, 'blue': 225.0, 'magenta': 300.0}
+MARKER_COLORS = ('none', *MARKER_HUE_DEG)
+
+
+@dataclass
+class MarkerHit:
+    centre_px: np.ndarray     # (2,) centroid in image pixels
+    area_ratio: float         # seen area / expected area of the bead
+
+
+class MarkerFinder:
+    """Hue/saturation/value thresholds for one marker colour and bead size."""
+
+    def __init__(self, color: str, diameter_px: float, hue_tolerance_deg: float = 20.0,
+                 min_saturation: int = 90, min_value: int = 60) -> None:
+        if color not in MARKER_HUE_DEG:
+            raise ValueError(f'unknown marker colour {color!r}')
+        h = MARKER_HUE_DEG[color] / 2.0                 # OpenCV hue is 0-180
+        tol = hue_tolerance_deg / 2.0
+        lo, hi = h - tol, h + tol
+        self._ranges = []
+        for a, b in ((lo, hi), (lo + 180, hi + 180), (lo - 180, hi - 180)):
+            a, b = max(a, 0.0), min(b, 179.0)
+            if a <= b:
+                self._ranges.append((np.array([a, min_saturation, min_value], np.float64),
+                                     np.array([b, 255, 255], np.float64)))
+        self.diameter_px = float(diameter_px)
+        self.expected_area = np.pi * (diameter_px / 2.0) ** 2
+        self._factor = int(np.clip(diameter_px // 8, 1, 8))
+
+    def _mask(self, bgr: np.ndarray) -> np.ndarray:
+        hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+        mask = None
+        for lo, hi in self._ranges:
+            m = cv2.inRange(hsv, lo, hi)
+            mask = m if mask is None else cv2.bitwise_or(mask, m)
+        return mask
+
+    def find(self, bgr: np.ndarray, hint_px: np.ndarray | None = None
+             ) -> tuple[MarkerHit | None, str]:
+        """The marker's centroid, or None and the reason."""
+        if bgr.ndim != 3:
+            return None, 'marker needs a colour image'
+        f = self._factor
+        h, w = bgr.shape[:2]
+        small = bgr if f == 1 else cv2.resize(bgr, (w // f, h // f),
+                                              interpolation=cv2.INTER_NEAREST)
+        mask = self._mask(small)
+        count, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        min_area = 0.2 * self.expected_area / (f * f)
+        cand = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= min_area]
+        if not cand:
+            return None, 'marker not seen'
+        if hint_px is not None:
+            hint = np.asarray(hint_px, float) / f
+            best = min(cand, key=lambda i: float(np.linalg.norm(cents[i] - hint)))
+        else:
+            best = max(cand, key=lambda i: stats[i, cv2.CC_STAT_AREA])
+        x, y, bw, bh = stats[best, :4]
+        pad = int(np.ceil(0.5 * self.diameter_px)) + 2 * f
+        x0, y0 = max(0, x * f - pad), max(0, y * f - pad)
+        x1, y1 = min(w, (x + bw) * f + pad), min(h, (y + bh) * f + pad)
+        patch = bgr[y0:y1, x0:x1]
+        roi = self._mask(patch)
+        n, labels, st, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
+        if n < 2:
+            return None, 'marker not seen'
+        k = 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA]))
+        core = (labels == k).astype(np.uint8)
+        area = float(st[k, cv2.CC_STAT_AREA])
+        centre = self._weighted_centre(patch, core)
+        if centre is None:
+            return None, 'marker not seen'
+        centre += (x0, y0)
+        ratio = area / self.expected_area
+        if ratio < 0.6:
+            return None, f'marker partly hidden ({100 * ratio:.0f}% of its area seen)'
+        if ratio > 2.0:
+            return None, f'marker blob too large ({ratio:.1f}x the bead)'
+        return MarkerHit(centre, ratio), ''
+
+    @staticmethod
+    def _weighted_centre(patch: np.ndarray, core: np.ndarray) -> np.ndarray | None:
+        """Centroid weighted by the marker's chroma, which is linear in pixel coverage.
+
+        A pixel that mixes the bead with a grey surround (tube or background) has the
+        bead's chroma scaled by the bead's share of the pixel, whatever the grey; so
+        edge pixels count in proportion to how much bead they hold on every side.
+        """
+        f = patch.astype(np.float32)
+        grey = f.mean(axis=2, keepdims=True)
+        chroma = f - grey
+        mean = chroma[core.astype(bool)].mean(axis=0)
+        norm = float(np.linalg.norm(mean))
+        if norm < 1e-3:
+            return None
+        weight = chroma @ (mean / norm)
+        region = cv2.dilate(core, np.ones((3, 3), np.uint8), iterations=2).astype(bool)
+        weight = np.where(region, np.clip(weight, 0.0, None), 0.0)
+        total = float(weight.sum())
+        if total <= 0:
+            return None
+        ys, xs = np.indices(weight.shape)
+        return np.array([(weight * xs).sum() / total, (weight * ys).sum() / total])
