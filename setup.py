@@ -26,6 +26,8 @@ setup(
             'scan_model = scan_ros.cli.scan_model:main',
             'model_node = scan_ros.nodes.model_node:main',
             'scan_demo = scan_ros.cli.demo:main',
+            'camera_node = scan_ros.nodes.camera_node:main',
+            'camera_calibrate = scan_ros.cli.camera_calibrate:main',
         ],
     },
 )

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import datetime
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import cv2
 import numpy as np
@@ -330,7 +330,7 @@ def calibrate_checkerboard(images: Sequence[np.ndarray], cols: int, rows: int, s
     obj2 = board_points(cols, rows, square_m)
     obj3 = np.column_stack([obj2, np.zeros(len(obj2))]).astype(np.float32)
     corners = []
-    for img, name in zip(images, names):
+    for img, name in zip(images, names, strict=True):
         if img.shape[:2] != (h0, w0):
             raise CalibrationError(f'{name}: size differs from the first image')
         c = find_board(img, cols, rows)

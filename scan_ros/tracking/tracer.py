@@ -222,6 +222,7 @@ class Tracer:
         bg, fg = tr.levels
         thr = bg + 0.5 * (fg - bg)
         i0 = int(np.searchsorted(t, 0.0))
+        clear = int(np.ceil(0.75 * p.diameter_px / 0.5))   # background for 0.75 D beyond the end
         ends = []
         for row in v:
             below = np.flatnonzero(row[i0:] < thr)
@@ -229,7 +230,7 @@ class Tracer:
                 tr.end_problem = 'tube runs on past the search window'
                 return
             j = i0 + int(below[0])
-            if j == 0 or np.any(row[j:] > thr):
+            if np.any(row[j:j + clear] > thr):
                 # the tube does not end cleanly here (occluder edge, clutter beyond)
                 tr.end_problem = 'no clean end after the last tube point'
                 return

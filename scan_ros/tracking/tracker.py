@@ -28,7 +28,7 @@ import numpy as np
 from scan_ros.config import setting
 from scan_ros.tracking.calibration import PlaneCalibration
 from scan_ros.tracking.marker import MARKER_COLORS, MarkerFinder
-from scan_ros.tracking.tracer import Trace, Tracer, TraceParams
+from scan_ros.tracking.tracer import Trace, TraceParams, Tracer
 
 TRACKING, ACQUIRING, LOST = 'tracking', 'acquiring', 'lost'
 
@@ -43,7 +43,8 @@ class TrackerConfig:
         0.0032, 'outer diameter of the manipulator [m]', low=0.0003, high=0.02)
     base_x_m: float = setting(0.0, 'x of the base point (where the flexible part starts) [m]',
                               low=-0.5, high=0.5)
-    base_z_m: float = setting(0.0, 'z of the base point [m]', low=-0.5, high=0.5)
+    base_z_m: float = setting(0.005, 'z of the base point: the top of the 5 mm robot base [m]',
+                              low=-0.5, high=0.5)
     length_tolerance: float = setting(
         0.04, 'accepted relative error of the traced length', low=0.005, high=0.5)
     step_m: float = setting(0.0008, 'step of the walk along the backbone [m]',

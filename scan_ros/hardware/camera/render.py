@@ -9,8 +9,9 @@ plane can be rendered too, for calibration tests. Pure numpy/OpenCV.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -42,8 +43,9 @@ class RenderStyle:
     disk_bgr: tuple = (92, 94, 98)
     notch_bgr: tuple = (104, 106, 110)
     base_bgr: tuple = (40, 42, 45)
-    base_width_m: float = 0.008
-    base_height_m: float = 0.006
+    base_height_m: float = 0.005           # rigid robot base below the first frame
+    mount_width_m: float = 0.008           # the holder the robot base sits in
+    mount_height_m: float = 0.006
     marker: str = 'none'                   # a key of MARKER_BGR or 'none'
     marker_diameter_m: float = 0.0035
     marker_offset_m: float = 0.0           # bead centre beyond the tip along the tip axis
@@ -210,10 +212,11 @@ class ManipulatorRenderer:
         shrink = 0.5 / k / ppm                     # the canvas' erosion, in metres
         base = frames[0]
         bx, bz, o = base[:3, 0], base[:3, 2], base[:3, 3]
-        hw = st.base_width_m / 2
+        hb, hm = st.base_height_m, st.base_height_m + st.mount_height_m
+        hw = st.mount_width_m / 2
         block = self._project(np.array([
-            o - hw * bx, o + hw * bx, o + hw * bx - st.base_height_m * bz,
-            o - hw * bx - st.base_height_m * bz]))
+            o + r * bx, o + r * bx - hb * bz, o + hw * bx - hb * bz, o + hw * bx - hm * bz,
+            o - hw * bx - hm * bz, o - hw * bx - hb * bz, o - r * bx - hb * bz, o - r * bx]))
         pts, tan = centreline(frames)
         pts[0] += shrink * tan[0]
         pts[-1] -= shrink * tan[-1]
@@ -238,7 +241,7 @@ class ManipulatorRenderer:
         self._draw_joints(canvas, frames, re, ppm)
         if marker is not None:
             canvas.circle(marker[0], marker[1], MARKER_BGR[st.marker])
-        for occ, px in zip(occluders, occ_px):
+        for occ, px in zip(occluders, occ_px, strict=True):
             canvas.poly(px, occ.bgr)
         return canvas.done()
 
@@ -274,6 +277,10 @@ class ManipulatorRenderer:
             h, w = img.shape[:2]
             img = cv2.add(img, self._noise[dy:dy + h, dx:dx + w], dtype=cv2.CV_8U)
         return img
+
+    def render_empty(self, frame_index: int = 0) -> np.ndarray:
+        """A frame of the bench with no manipulator in view."""
+        return self.finish(self._background.copy(), frame_index)
 
     def render(self, shape: Any, frame_index: int = 0,
                occluders: Sequence[Occluder] = ()) -> np.ndarray:
@@ -332,10 +339,12 @@ class ArcShape:
     joints: int = 19
     flexure_m: float = 0.0016
     disk_m: float = 0.0004
+    base_m: float = 0.005
     frames: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
-        self.frames = arc_frames(self.angle_rad, self.joints, self.flexure_m, self.disk_m)
+        self.frames = arc_frames(self.angle_rad, self.joints, self.flexure_m, self.disk_m,
+                                 self.base_m)
 
     @property
     def tip_position_m(self) -> np.ndarray:
@@ -343,8 +352,11 @@ class ArcShape:
 
 
 def arc_frames(angle_rad: float, joints: int = 19, flexure_m: float = 0.0016,
-               disk_m: float = 0.0004) -> np.ndarray:
-    """(joints + 1, 4, 4) frames of a uniformly bent manipulator (positive bends toward +x)."""
+               disk_m: float = 0.0004, base_m: float = 0.005) -> np.ndarray:
+    """(joints + 1, 4, 4) frames of a uniformly bent manipulator (positive bends toward +x).
+
+    The first frame is the top of the ``base_m`` robot base, as in the model.
+    """
     def trans(z: float) -> np.ndarray:
         m = np.eye(4)
         m[2, 3] = z
@@ -353,7 +365,7 @@ def arc_frames(angle_rad: float, joints: int = 19, flexure_m: float = 0.0016,
     c, s = np.cos(angle_rad / joints), np.sin(angle_rad / joints)
     rot = np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1.0]])
     step = trans(flexure_m / 2) @ rot @ trans(flexure_m / 2 + disk_m)
-    frames = [np.eye(4)]
+    frames = [trans(base_m)]
     for _ in range(joints):
         frames.append(frames[-1] @ step)
     return np.array(frames)
