@@ -100,7 +100,7 @@ def _printable(data: bytes, limit: int = 24) -> str:
 
 
 class FrameParser(abc.ABC):
-    """Incremental parser; counts what it returns (``frames``, ``malformed``, ``checksum_failures``)."""
+    """Incremental parser; counts ``frames``, ``malformed`` and ``checksum_failures``."""
 
     def __init__(self) -> None:
         self.frames = 0

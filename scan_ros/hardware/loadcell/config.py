@@ -1,0 +1,113 @@
+"""Configuration of the serial load-cell backend (tension_node parameters, docs/interfaces.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from scan_ros import names
+from scan_ros.config import ConfigError, setting
+from scan_ros.hardware.loadcell.parsers import (
+    CHECKSUMS,
+    CONTINUOUS_FORMATS,
+    FORMATS,
+    VALUE_TYPES,
+    WORD_ORDERS,
+)
+from scan_ros.hardware.loadcell.units import UNITS
+
+
+@dataclass
+class SerialTensionConfig:
+    """Ports, framing and calibration of the force displays.
+
+    ``ports`` holds one port per channel (one display each, any format), or a single
+    port for an RS-485 bus on which every channel is a Modbus slave (``modbus_rtu``).
+    Per-channel lists (``scale``, ``offset_n``, ``modbus_slave_ids``, ``modbus_registers``)
+    have one entry per channel, in the order of ``channels``.
+    """
+
+    channels: list[str] = setting(
+        list(names.CABLE_NAMES), 'cable name of each load-cell channel, in order',
+        read_only=True)
+    ports: list[str] = setting(
+        ['/dev/ttyUSB1', '/dev/ttyUSB2'],
+        'serial port of each channel, or one RS-485 port shared by all channels with '
+        'modbus_rtu; use stable /dev/serial/by-id/... paths', read_only=True)
+    baud: int = setting(9600, 'baud rate of the display(s)', low=300, high=921600,
+                        read_only=True)
+    parity: str = setting('N', 'parity (8 data bits)', choices=('N', 'E', 'O'),
+                          read_only=True)
+    stop_bits: int = setting(1, 'stop bits', low=1, high=2, read_only=True)
+    format: str = setting('ascii_line', 'frame format of the display', choices=FORMATS,
+                          read_only=True)
+    checksum: str = setting('none', 'ascii_line: checksum at the end of each line',
+                            choices=CHECKSUMS, read_only=True)
+    unit: str = setting('kg', 'unit the display shows when a frame names none',
+                        choices=UNITS, read_only=True)
+    scale: list[float] = setting([1.0, 1.0], 'per-channel gain on the force in N',
+                                 low=-1000.0, high=1000.0)
+    offset_n: list[float] = setting([0.0, 0.0], 'per-channel offset added after the gain [N]',
+                                    low=-10000.0, high=10000.0)
+    modbus_slave_ids: list[int] = setting([1, 2], 'modbus_rtu: slave id of each channel',
+                                          low=1, high=247, read_only=True)
+    modbus_registers: list[int] = setting(
+        [0, 0], 'modbus_rtu: first register of the value pair of each channel',
+        low=0, high=65534, read_only=True)
+    modbus_function: int = setting(3, 'modbus_rtu: 3 = holding, 4 = input registers',
+                                   low=3, high=4, read_only=True)
+    modbus_value_type: str = setting('int32', 'modbus_rtu: register pair as int32 or float32',
+                                     choices=VALUE_TYPES, read_only=True)
+    modbus_word_order: str = setting('ABCD', 'modbus_rtu: byte order of the pair, '
+                                     'ABCD = high word first', choices=WORD_ORDERS,
+                                     read_only=True)
+    modbus_decimals: int = setting(2, 'modbus_rtu int32: decimals the value is scaled by',
+                                   low=0, high=6, read_only=True)
+    poll_hz: float = setting(20.0, 'modbus_rtu: reads per second of each channel',
+                             low=0.1, high=500.0)
+    response_timeout_s: float = setting(0.1, 'modbus_rtu: wait this long for a reply',
+                                        low=0.002, high=5.0)
+    frame_timeout_s: float = setting(
+        1.0, 'no frame on a channel for this long counts a timeout', low=0.01, high=60.0)
+    reconnect_min_s: float = setting(0.5, 'first retry after a port is lost',
+                                     low=0.01, high=60.0)
+    reconnect_max_s: float = setting(5.0, 'longest retry interval (doubling back-off)',
+                                     low=0.01, high=600.0)
+
+    @property
+    def modbus(self) -> bool:
+        return self.format == 'modbus_rtu'
+
+    def validate(self) -> None:
+        """Cross-field checks; raises :class:`ConfigError` with a one-line message."""
+        n = len(self.channels)
+        if n == 0:
+            raise ConfigError('channels: at least one channel is needed')
+        if len(set(self.channels)) != n or not all(self.channels):
+            raise ConfigError(f'channels: names must be unique and non-empty: {self.channels}')
+        if self.format in CONTINUOUS_FORMATS and len(self.ports) != n:
+            raise ConfigError(f'ports: {self.format} needs one port per channel '
+                              f'({n} channels, {len(self.ports)} ports)')
+        if self.modbus and len(self.ports) not in (1, n):
+            raise ConfigError(f'ports: modbus_rtu needs one bus port or one port per channel '
+                              f'({n} channels, {len(self.ports)} ports)')
+        if not all(self.ports):
+            raise ConfigError('ports: empty port name')
+        for key in ('scale', 'offset_n') + (('modbus_slave_ids', 'modbus_registers')
+                                            if self.modbus else ()):
+            if len(getattr(self, key)) != n:
+                raise ConfigError(f'{key}: needs one entry per channel ({n}), '
+                                  f'got {len(getattr(self, key))}')
+        if self.modbus:
+            seen = set()
+            for i in range(n):
+                key = (self.port_of(i), self.modbus_slave_ids[i], self.modbus_registers[i])
+                if key in seen:
+                    raise ConfigError(f'{self.channels[i]}: slave {key[1]} register {key[2]} '
+                                      f'on {key[0]} is used twice')
+                seen.add(key)
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ConfigError('reconnect_max_s is below reconnect_min_s')
+
+    def port_of(self, index: int) -> str:
+        """The port channel ``index`` is on."""
+        return self.ports[0] if len(self.ports) == 1 else self.ports[index]
