@@ -496,7 +496,7 @@ class ModbusReplyParser(FrameParser):
         if len(buf) > self._max:
             self.reset()
             return out + [self._bad(f'reply from slave {slave} longer than {self._max} bytes')]
-        if len(buf) < 5:
+        if len(buf) < 3:
             self._buf = buf
             return out
         got = buf[1]
