@@ -13,6 +13,7 @@ Nothing here imports rclpy.
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import os
 from collections.abc import Mapping, Sequence
@@ -78,7 +79,8 @@ def check_value(cls: type, name: str, value: Any, default: Any) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f'{where}: expected a string, got {value!r}')
     elif isinstance(default, list):
-        if not isinstance(value, (list, tuple)):
+        # rclpy hands array parameters over as array.array (double/integer arrays)
+        if not isinstance(value, (list, tuple, array.array)):
             raise ConfigError(f'{where}: expected a list, got {value!r}')
         value = list(value)
         if default and isinstance(default[0], float):

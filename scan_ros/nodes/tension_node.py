@@ -15,7 +15,6 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass
 
 import rclpy
 from builtin_interfaces.msg import Time
@@ -27,27 +26,13 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from scan_ros import names
-from scan_ros.config import ConfigError, setting
+from scan_ros.config import ConfigError
 from scan_ros.hardware.interfaces import DeviceError, TensionReading, TensionSensor
-from scan_ros.hardware.loadcell.config import SerialTensionConfig
+from scan_ros.hardware.loadcell.config import TensionNodeConfig
 from scan_ros.hardware.loadcell.serial_sensor import SerialTensionSensor
 from scan_ros.nodes import diagnostics
 from scan_ros.nodes.diagnostics import DiagnosticsPublisher, status
 from scan_ros.nodes.parameters import declare_config, validate_changes
-
-
-@dataclass
-class TensionNodeConfig:
-    """tension_node's own parameters (the serial backend's are in SerialTensionConfig)."""
-
-    backend: str = setting('serial', 'where tensions come from', choices=('serial', 'sim'),
-                           read_only=True)
-    poll_timeout_s: float = setting(0.05, 'longest wait of the reader thread per poll',
-                                    low=0.001, high=1.0, read_only=True)
-    stale_after_s: float = setting(0.5, 'diagnostics WARN when a channel has had no reading '
-                                   'for this long', low=0.01, high=60.0)
-    diagnostics_period_s: float = setting(1.0, 'diagnostics period', low=0.05, high=60.0,
-                                          read_only=True)
 
 
 class _ChannelTrack:
@@ -68,12 +53,11 @@ class TensionNode(Node):
                  **kwargs) -> None:
         super().__init__(node_name, namespace=namespace, **kwargs)
         self.cfg = declare_config(self, TensionNodeConfig)
-        self.serial_cfg = declare_config(self, SerialTensionConfig)
         if sensor is None:
             if self.cfg.backend == 'sim':
                 raise ConfigError("backend 'sim' needs the simulated rig's sensor injected "
                                   "in-process (or run the virtual bench with backend serial)")
-            sensor = SerialTensionSensor(self.serial_cfg)
+            sensor = SerialTensionSensor(self.cfg)
         self.sensor = sensor
         self.channel_names = list(sensor.channels)
         self._tracks = {name: _ChannelTrack() for name in self.channel_names}
@@ -168,8 +152,6 @@ class TensionNode(Node):
     def _check_parameters(self, params: list) -> object:
         result = validate_changes(TensionNodeConfig, params)
         if result.successful:
-            result = validate_changes(SerialTensionConfig, params)
-        if result.successful:
             for p in params:
                 if p.name in ('scale', 'offset_n') and len(p.value) != len(self.channel_names):
                     result.successful = False
@@ -180,14 +162,14 @@ class TensionNode(Node):
     def _apply_parameters(self, params: list) -> None:
         for p in params:
             if p.name in ('scale', 'offset_n'):
-                setattr(self.serial_cfg, p.name, [float(v) for v in p.value])
+                setattr(self.cfg, p.name, [float(v) for v in p.value])
             elif p.name == 'stale_after_s':
                 self.cfg.stale_after_s = float(p.value)
         if any(p.name in ('scale', 'offset_n') for p in params):
             setter = getattr(self.sensor, 'set_calibration', None)
             if setter is not None:
                 for i, name in enumerate(self.channel_names):
-                    setter(name, self.serial_cfg.scale[i], self.serial_cfg.offset_n[i])
+                    setter(name, self.cfg.scale[i], self.cfg.offset_n[i])
 
     # ---- diagnostics ---------------------------------------------------------------------
 
@@ -266,7 +248,10 @@ def main(args: list[str] | None = None) -> int:
         node = TensionNode()
         rclpy.spin(node)
     except (ConfigError, ParameterException) as exc:
-        print(f'tension_node: {_one_line(exc)}', file=sys.stderr)
+        text = _one_line(exc)
+        if "type 'BOOL', expecting type 'STRING'" in text:
+            text += " (YAML reads N, y, off... as booleans: quote the value, e.g. unit: 'N')"
+        print(f'tension_node: {text}', file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -35,7 +35,7 @@ class SerialTensionConfig:
         'modbus_rtu; use stable /dev/serial/by-id/... paths', read_only=True)
     baud: int = setting(9600, 'baud rate of the display(s)', low=300, high=921600,
                         read_only=True)
-    parity: str = setting('N', 'parity (8 data bits)', choices=('N', 'E', 'O'),
+    parity: str = setting('none', 'parity (8 data bits)', choices=('none', 'even', 'odd'),
                           read_only=True)
     stop_bits: int = setting(1, 'stop bits', low=1, high=2, read_only=True)
     format: str = setting('ascii_line', 'frame format of the display', choices=FORMATS,
@@ -111,3 +111,20 @@ class SerialTensionConfig:
     def port_of(self, index: int) -> str:
         """The port channel ``index`` is on."""
         return self.ports[0] if len(self.ports) == 1 else self.ports[index]
+
+
+@dataclass
+class TensionNodeConfig(SerialTensionConfig):
+    """All tension_node parameters: the node's own and the serial backend's.
+
+    Loadable without ROS: ``load_section(TensionNodeConfig, path, 'tension_node')``.
+    """
+
+    backend: str = setting('serial', 'where tensions come from', choices=('serial', 'sim'),
+                           read_only=True)
+    poll_timeout_s: float = setting(0.05, 'longest wait of the reader thread per poll',
+                                    low=0.001, high=1.0, read_only=True)
+    stale_after_s: float = setting(0.5, 'diagnostics WARN when a channel has had no reading '
+                                   'for this long', low=0.01, high=60.0)
+    diagnostics_period_s: float = setting(1.0, 'diagnostics period', low=0.05, high=60.0,
+                                          read_only=True)

@@ -39,7 +39,7 @@ from scan_ros.hardware.loadcell.parsers import (
 from scan_ros.hardware.loadcell.units import Calibration, to_newtons
 
 READ_CHUNK = 4096          # bytes per read; bounds the work per ready port
-PARITIES = {'N': serial.PARITY_NONE, 'E': serial.PARITY_EVEN, 'O': serial.PARITY_ODD}
+PARITIES = {'none': serial.PARITY_NONE, 'even': serial.PARITY_EVEN, 'odd': serial.PARITY_ODD}
 
 
 @dataclass

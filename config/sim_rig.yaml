@@ -1,0 +1,9 @@
+# Parameters of the simulated bench. One section per node; keep edits inside your node's section.
+
+/**/tension_node:
+  ros__parameters:
+    # in-process: the simulated rig injects its sensor (backend sim); on the virtual bench
+    # the node runs with backend serial against the emulated displays instead
+    backend: sim
+    channels: [cable_a, cable_b]
+    stale_after_s: 0.5
