@@ -329,6 +329,17 @@ def test_modbus_bad_crc_exception_wrong_slave_and_stray():
     assert p.malformed >= 4
 
 
+def test_modbus_request_echo_is_skipped():
+    request = modbus_read_request(1, 3, 0)
+    reply = bytes.fromhex('01 03 04 00 00 04 D2 78 AE')
+    p = ModbusReplyParser(RegisterFormat('int32', 'ABCD', 2))
+    p.expect(1, 3, 2, request)
+    assert feed_bytewise(p, request + reply) == [Frame(12.34)]
+    p.expect(1, 3, 2, request)                      # no echo this time
+    assert p.feed(reply) == [Frame(12.34)]
+    assert p.malformed == 0
+
+
 def test_modbus_parser_bounded_when_reply_never_starts():
     p = ModbusReplyParser(RegisterFormat())
     p.expect(5, 3)

@@ -454,6 +454,7 @@ class ModbusReplyParser(FrameParser):
         self._max = max_buffer
         self._buf = b''
         self._expect: tuple[int, int, int] | None = None
+        self._echo = b''
         self._stray_reported = False
 
     @property
@@ -461,10 +462,16 @@ class ModbusReplyParser(FrameParser):
         """A request is outstanding and its reply not complete."""
         return self._expect is not None
 
-    def expect(self, slave_id: int, function: int, count: int = 2) -> None:
-        """The request just sent: drop any old input and wait for its reply."""
+    def expect(self, slave_id: int, function: int, count: int = 2,
+               request: bytes = b'') -> None:
+        """The request just sent: drop any old input and wait for its reply.
+
+        ``request``, when given, is skipped if the adapter echoes it back (two-wire RS-485
+        adapters with local echo do).
+        """
         self._buf = b''
         self._expect = (slave_id, function, count)
+        self._echo = request
         self._stray_reported = False
 
     def reset(self) -> None:
@@ -485,6 +492,18 @@ class ModbusReplyParser(FrameParser):
             return self._stray(data)
         out: list[Event] = []
         buf = self._buf + data
+        if self._echo:
+            n = min(len(buf), len(self._echo))
+            if buf[:n] != self._echo[:n]:
+                self._echo = b''
+            elif n < len(self._echo):
+                self._buf = buf
+                return out
+            else:
+                buf, self._echo = buf[n:], b''
+        if not buf:
+            self._buf = b''
+            return out
         slave, function, count = self._expect
         start = buf.find(bytes((slave,)))
         if start < 0:

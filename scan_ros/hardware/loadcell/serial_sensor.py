@@ -138,7 +138,8 @@ class SerialTensionSensor(TensionSensor):
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
             now = time.monotonic()
-            wake = self._service(now)
+            readings: list[TensionReading] = []
+            wake = self._service(now, readings)
             ports = {link.port.fileno(): link for link in self._links
                      if link.state == 'open' and link.port is not None}
             wait = max(0.0, min(deadline, wake) - now)
@@ -151,7 +152,6 @@ class SerialTensionSensor(TensionSensor):
                         self._lose(link, exc, time.monotonic())
             else:
                 time.sleep(wait)
-            readings: list[TensionReading] = []
             for fd in ready:
                 readings += self._read(ports[fd])
             if readings or time.monotonic() >= deadline:
@@ -201,7 +201,7 @@ class SerialTensionSensor(TensionSensor):
 
     # ---- internals -----------------------------------------------------------------------
 
-    def _service(self, now: float) -> float:
+    def _service(self, now: float, readings: list[TensionReading]) -> float:
         """Reconnects, Modbus requests and timeouts due at ``now``; returns the next due time."""
         wake = now + 1.0
         for link in self._links:
@@ -214,7 +214,7 @@ class SerialTensionSensor(TensionSensor):
             if link.state != 'open':
                 continue
             if self.config.modbus:
-                wake = min(wake, self._modbus_step(link, now))
+                wake = min(wake, self._modbus_step(link, now, readings))
             else:
                 timeout = self.config.frame_timeout_s
                 for ch in link.channels:
@@ -225,13 +225,18 @@ class SerialTensionSensor(TensionSensor):
                     wake = min(wake, ch.silence_from_s + timeout)
         return wake
 
-    def _modbus_step(self, link: _Link, now: float) -> float:
+    def _modbus_step(self, link: _Link, now: float, readings: list[TensionReading]) -> float:
         parser = link.parser
         assert isinstance(parser, ModbusReplyParser)
         ch = link.waiting
         if ch is not None:
             if now < link.reply_deadline_s:
                 return link.reply_deadline_s
+            readings += self._read(link)      # a reply may be waiting if we were held up
+            if link.state != 'open':
+                return link.retry_at_s
+            if link.waiting is None:
+                return now
             ch.stats.timeouts += 1
             ch.last_error = (f'no reply from slave {ch.slave_id} on {link.path} within '
                              f'{self.config.response_timeout_s:g} s')
@@ -254,7 +259,7 @@ class SerialTensionSensor(TensionSensor):
         except (serial.SerialException, OSError) as exc:
             self._lose(link, exc, now)
             return link.retry_at_s
-        parser.expect(ch.slave_id, self.config.modbus_function, 2)
+        parser.expect(ch.slave_id, self.config.modbus_function, 2, request)
         link.waiting = ch
         link.reply_deadline_s = now + self.config.response_timeout_s
         link.next_request_s = now + 1.0 / (self.config.poll_hz * len(link.channels))
