@@ -1,5 +1,6 @@
 # Parameters of the real bench. One section per node; keep edits inside your node's section.
 
+# --- tension_node (owner: load cells; docs/interfaces.md "tension_node") ---
 /**/tension_node:
   ros__parameters:
     backend: serial
@@ -28,3 +29,4 @@
     reconnect_min_s: 0.5
     reconnect_max_s: 5.0
     stale_after_s: 0.5
+# --- end of tension_node ---
