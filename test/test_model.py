@@ -8,8 +8,13 @@ import pytest
 from scan_ros.model import ParameterError, ScanModel, SolveError, load_parameters
 from scan_ros.model.beam import elliptical_inertia, rectangular_inertia
 from scan_ros.model.calibration import calibrate, paper_protocol, simulate_samples
-from scan_ros.model.joint import (closed_form_stiffness, crossing_fractions, joint_equilibrium,
-                                  joint_geometry, solve_joint)
+from scan_ros.model.joint import (
+    closed_form_stiffness,
+    crossing_fractions,
+    joint_equilibrium,
+    joint_geometry,
+    solve_joint,
+)
 
 
 @pytest.fixture(scope='module')

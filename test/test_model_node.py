@@ -46,6 +46,11 @@ class Probe(Node):
         return None
 
 
+def level_is(probe, level) -> bool:
+    status = probe.model_status()
+    return status is not None and status.level == level
+
+
 def make(ros_context, overrides=()):
     node = ModelNode(context=ros_context, parameter_overrides=list(overrides))
     probe = Probe(ros_context)
@@ -72,8 +77,7 @@ def test_publishes_shape_for_each_sample(ros_context, spin):
     # the last pose is the tip, oriented by the total bending angle about y
     q = frames.poses[-1].orientation
     assert 2 * math.atan2(q.y, q.w) == pytest.approx(sum(angles.position), abs=1e-9)
-    assert spin(ex, lambda: (s := probe.model_status()) is not None and s.level == DiagnosticStatus.OK,
-                3.0)
+    assert spin(ex, lambda: level_is(probe, DiagnosticStatus.OK), 3.0)
     node.destroy_node()
 
 
@@ -84,10 +88,10 @@ def test_strain_warn_error_and_failed_solve(ros_context, spin, tmp_path):
     node, probe, ex = make(ros_context, [Parameter('model_file', value=str(low))])
     spin(ex, lambda: node.count_subscribers(names.MODEL_TIP) > 0, 2.0)
     probe.send(3.0)   # about 0.85 % strain: WARN (over 80 % of the 1 % limit)
-    assert spin(ex, lambda: (s := probe.model_status()) is not None and s.level == DiagnosticStatus.WARN, 4)
+    assert spin(ex, lambda: level_is(probe, DiagnosticStatus.WARN), 4)
     probe.send(6.0)   # about 1.8 %: ERROR
-    assert spin(ex, lambda: (s := probe.model_status()) is not None and s.level == DiagnosticStatus.ERROR
-                and 'over the limit' in s.message, 4)
+    assert spin(ex, lambda: level_is(probe, DiagnosticStatus.ERROR)
+                and 'over the limit' in probe.model_status().message, 4)
     probe.send(500.0)  # cannot be solved: ERROR, node alive
     assert spin(ex, lambda: node.failures > 0, 4)
     assert spin(ex, lambda: 'solve failed' in probe.model_status().message, 3)

@@ -10,7 +10,7 @@ import argparse
 import json
 import math
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -169,7 +169,8 @@ def cmd_compare(params, args) -> None:
                        'bending_angle_deg': math.degrees(shape.bending_angle_rad),
                        'peak_strain': shape.max_peak_strain}
     out['tip_moment_nm'] = args.moment
-    out['angle_gain'] = out['scan']['bending_angle_rad'] / out['rectangular']['bending_angle_rad'] - 1
+    ratio = out['scan']['bending_angle_rad'] / out['rectangular']['bending_angle_rad']
+    out['angle_gain'] = ratio - 1
     if args.json:
         print(json.dumps(out))
         return
