@@ -28,6 +28,7 @@ setup(
             'scan_demo = scan_ros.cli.demo:main',
             'camera_node = scan_ros.nodes.camera_node:main',
             'camera_calibrate = scan_ros.cli.camera_calibrate:main',
+            'tension_node = scan_ros.nodes.tension_node:main',
         ],
     },
 )
