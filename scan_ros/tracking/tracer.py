@@ -10,7 +10,8 @@ the local levels follow lighting changes, and the walk keeps going round bends o
 angle (past 180 degrees the tip points back at the base). Where the tube is hidden the
 walk coasts along the predicted arc for up to ``max_gap_px`` and picks the tube up again
 behind the occluder. At the end, the distal end face is located on three lines along the
-axis; they must agree (a square end), otherwise the end is reported as not found.
+axis; the caller checks they lie on a face square to the axis in the plane (a skewed
+edge is an occluder, not the end).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class Trace:
     measured: np.ndarray                  # (k,) True where the tube was seen (False: bridged)
     end_px: np.ndarray | None = None      # the distal end face's centre, when found square
     end_direction: np.ndarray | None = None  # unit axis direction at the end
+    end_lines_px: np.ndarray | None = None   # (3, 2) end-face crossings of three axial lines
     stop: str = ''                        # why the walk stopped
     end_problem: str = ''                 # why no end was found
     levels: tuple[float, float] = (0.0, 0.0)  # background and tube grey levels
@@ -58,6 +60,7 @@ class Tracer:
     """Walks the tube in a grey image. Reusable across frames (holds no per-frame state)."""
 
     LINES = 5                                            # parallel lines per cross profile
+    MAX_TURN_CHANGE = 0.35                               # rad per step: sharper is not the tube
 
     def __init__(self, params: TraceParams) -> None:
         self.p = params
@@ -73,7 +76,6 @@ class Tracer:
         self._O = np.ascontiguousarray(np.broadcast_to(o[:, None], (self.LINES, n)))
         self._n = n
         self._q = max(2, n // 6)
-        self._q_mid = self._q  # median index of the 2q outer samples
         centre = np.flatnonzero(np.abs(s) < 0.9 * d)
         self._c0, self._c1 = int(centre[0]), int(centre[-1]) + 1
         self._c80 = int(0.8 * (self._c1 - self._c0 - 1))
@@ -101,7 +103,10 @@ class Tracer:
         if self._sign < 0:
             v = -v
         q = self._q
-        bg = float(np.partition(np.concatenate((v[:q], v[-q:])), q)[q])
+        # background: the lighter side (for a dark tube), so that something dark on one
+        # side (an occluder, the other cable) does not lower the threshold
+        h = q // 2
+        bg = min(float(np.partition(v[:q], h)[h]), float(np.partition(v[-q:], h)[h]))
         fg = float(np.partition(v[self._c0:self._c1], self._c80)[self._c80])
         contrast = fg - bg
         if contrast < self._min_contrast:
@@ -162,13 +167,28 @@ class Tracer:
             hit = None
             if poly is None or cv2.pointPolygonTest(poly, (cx, cy), False) < 0:
                 hit = self.cross_profile(gray, cx, cy, ex, ey)
+            if hit is not None and len(widths) >= 3:
+                # the tube keeps its width: a much narrower or wider profile is the end
+                # face cut by the strip, a partial occlusion or something else
+                usual = sorted(widths[-5:])[len(widths[-5:]) // 2]
+                if abs(hit[1] - usual) > 0.15 * usual:
+                    hit = None
             if hit is not None:
                 offset, width, bg, fg = hit
-                cx, cy = cx - offset * ey, cy + offset * ex
-                sx, sy = cx - px, cy - py
+                mx, my = cx - offset * ey, cy + offset * ex
+                sx, sy = mx - px, my - py
                 sn = math.hypot(sx, sy)
-                nx, ny = sx / sn, sy / sn
-                measured_turn = math.atan2(dx * ny - dy * nx, dx * nx + dy * ny)
+                if gap > 0:
+                    # first point behind a hidden stretch: the step from the last coasted
+                    # point is skewed, so keep the coasting direction and curvature
+                    nx, ny, measured_turn = ex, ey, turn
+                else:
+                    nx, ny = sx / sn, sy / sn
+                    measured_turn = math.atan2(dx * ny - dy * nx, dx * nx + dy * ny)
+                    if abs(measured_turn - turn) > self.MAX_TURN_CHANGE:
+                        hit = None
+            if hit is not None:
+                cx, cy = mx, my
                 turn = 0.5 * turn + 0.5 * measured_turn
                 dx, dy, gap = nx, ny, 0.0
                 widths.append(width)
@@ -236,13 +256,13 @@ class Tracer:
                 return
             ends.append(t[j - 1] + (row[j - 1] - thr) / (row[j - 1] - row[j]) * (t[j] - t[j - 1]))
         ends = np.array(ends)
-        if np.ptp(ends) > max(1.5, 0.2 * p.diameter_px):
-            tr.end_problem = 'tube end is not square (occluded tip?)'
-            return
-        te = float(ends[1])
-        if abs(kappa) > 1e-9:
-            ea, es = np.sin(kappa * te) / kappa, (1 - np.cos(kappa * te)) / kappa
-        else:
-            ea, es = te, 0.0
-        tr.end_px = start + ea * d + es * n
-        tr.end_direction = _rot(d, kappa * te)
+        ka = kappa * ends
+        safe = np.where(np.abs(ka) > 1e-9, ka, 1.0)
+        along = np.where(np.abs(ka) > 1e-9, np.sin(ka) / safe * ends, ends)
+        side = np.where(np.abs(ka) > 1e-9, (1 - np.cos(ka)) / safe * ends, 0.0)
+        centres = start[None, :] + along[:, None] * d[None, :] + side[:, None] * n[None, :]
+        normals = (np.cos(ka)[:, None] * n[None, :] - np.sin(ka)[:, None] * d[None, :])
+        # where each line crosses the end face; square in the plane is checked by the caller
+        tr.end_lines_px = centres + offs[:, None] * normals
+        tr.end_px = centres[1]
+        tr.end_direction = _rot(d, float(ka[1]))

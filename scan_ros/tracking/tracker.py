@@ -46,10 +46,10 @@ class TrackerConfig:
     base_z_m: float = setting(0.005, 'z of the base point: the top of the 5 mm robot base [m]',
                               low=-0.5, high=0.5)
     length_tolerance: float = setting(
-        0.04, 'accepted relative error of the traced length', low=0.005, high=0.5)
+        0.03, 'accepted relative error of the traced length', low=0.005, high=0.5)
     step_m: float = setting(0.0008, 'step of the walk along the backbone [m]',
                             low=0.0001, high=0.01)
-    max_gap_m: float = setting(0.005, 'longest hidden stretch of backbone bridged [m]',
+    max_gap_m: float = setting(0.008, 'longest hidden stretch of backbone bridged [m]',
                                low=0.0, high=0.05)
     foreground: str = setting('dark', 'the manipulator is darker or brighter than the '
                               'background', choices=('dark', 'bright'))
@@ -132,19 +132,18 @@ class TipGate:
         return float(np.linalg.norm(tip - a[0])) - limit
 
     def update(self, tip: np.ndarray | None, stamp: float) -> tuple[str, str]:
-        """State after this frame's tip (None = not measured) and the reason if not tracking."""
+        """State after this frame's tip (None = not measured) and the reason if not tracking.
+
+        A tip far from the track is held back; the track goes on if the next tips are near
+        it again (a single wild frame), and moves to the new place once ``confirm_frames``
+        consecutive tips agree there (a real fast move).
+        """
         if tip is None:
             self.reset()
             return LOST, ''
-        if self.last is not None:
-            excess = self._near(self.last, tip, stamp)
-            if excess <= 0:
-                self.last = (tip, stamp)
-                return TRACKING, ''
-            jump = excess + self.jump_m + self.speed_m_s * max(0.0, stamp - self.last[1])
-            self.last = None
-            self.candidates = [(tip, stamp)]
-            return ACQUIRING, f'tip jumped {1000 * jump:.1f} mm; confirming'
+        if self.last is not None and self._near(self.last, tip, stamp) <= 0:
+            self.last, self.candidates = (tip, stamp), []
+            return TRACKING, ''
         if self.candidates and self._near(self.candidates[-1], tip, stamp) <= 0:
             self.candidates.append((tip, stamp))
         else:
@@ -152,6 +151,9 @@ class TipGate:
         if len(self.candidates) >= self.confirm:
             self.last, self.candidates = (tip, stamp), []
             return TRACKING, ''
+        if self.last is not None:
+            jump = float(np.linalg.norm(tip - self.last[0]))
+            return ACQUIRING, f'tip jumped {1000 * jump:.1f} mm; confirming'
         return ACQUIRING, f'confirming a new track ({len(self.candidates)}/{self.confirm})'
 
 
@@ -234,6 +236,9 @@ class BackboneTracker:
             return self._with_marker(image, trace, pts, bridged, tol)
         if trace.end_px is None:
             return self._lost(f'tip end not found: {trace.end_problem or trace.stop}', trace)
+        problem = self._end_not_square(trace)
+        if problem:
+            return self._lost(problem, trace)
         tip = self.cal.pixels_to_plane(trace.end_px[None])[0]
         path = np.vstack([pts, tip])
         length = _polyline_length(path)
@@ -241,6 +246,19 @@ class BackboneTracker:
             return self._lost(f'traced length {1000 * length:.1f} mm, expected '
                               f'{1000 * length_nominal:.1f} +- {1000 * tol:.1f} mm', trace)
         return self._result(tip, path, length, bridged, trace, trace.end_px, False)
+
+    def _end_not_square(self, trace: Trace) -> str:
+        """The three end crossings must lie on a face square to the axis, in the plane."""
+        ends = self.cal.pixels_to_plane(trace.end_lines_px)
+        back = self.cal.pixels_to_plane((trace.end_px - 2.0 * trace.end_direction)[None])[0]
+        axis = ends[1] - back
+        axis /= max(np.linalg.norm(axis), 1e-12)
+        spread = float(np.ptp((ends - ends[1]) @ axis))
+        allowed = max(0.2 * self.cfg.manipulator_diameter_m, 1.5 / self.px_per_m)
+        if spread > allowed:
+            return (f'tube end is not square ({1000 * spread:.2f} mm skew): tip hidden or '
+                    'cut by an edge')
+        return ''
 
     def _with_marker(self, image: np.ndarray, trace: Trace, pts: np.ndarray, bridged: float,
                      tol: float) -> TrackResult:

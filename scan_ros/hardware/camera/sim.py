@@ -32,7 +32,7 @@ from scan_ros.tracking.calibration import CameraModel
 class SimCameraConfig:
     """How the simulated camera sees the bench (camera_node parameters ``sim_*``)."""
 
-    sim_field_of_view_m: float = setting(0.1, 'width of the bending plane seen by the '
+    sim_field_of_view_m: float = setting(0.12, 'width of the bending plane seen by the '
                                          'simulated camera [m]', low=0.01, high=2.0)
     sim_distance_m: float = setting(0.25, 'simulated camera to bending plane [m]',
                                     low=0.02, high=5.0)
