@@ -16,6 +16,7 @@ on stderr and a non-zero exit status (2 bad input, 3 calibration or camera failu
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -23,10 +24,15 @@ import cv2
 import numpy as np
 
 from scan_ros.config import ConfigError
-from scan_ros.hardware.camera.source import CameraError
+from scan_ros.hardware.camera.source import CameraError, quiet_opencv
 from scan_ros.hardware.camera.v4l2 import V4L2Source
-from scan_ros.tracking.calibration import (X_SIDES, CalibrationError, PlaneCalibration,
-                                           calibrate_checkerboard, calibrate_two_point)
+from scan_ros.tracking.calibration import (
+    X_SIDES,
+    CalibrationError,
+    PlaneCalibration,
+    calibrate_checkerboard,
+    calibrate_two_point,
+)
 
 PROG = 'camera_calibrate'
 
@@ -138,6 +144,8 @@ def load_images(args: argparse.Namespace) -> tuple[list[np.ndarray], list[str]]:
         images.append(grab(args.device, args.width, args.height))
         names.append(args.device)
     for path in args.image:
+        if not os.path.isfile(path):
+            raise UsageError(f'{path}: no such file')
         image = cv2.imread(path, cv2.IMREAD_COLOR)
         if image is None:
             raise UsageError(f'{path}: not an image file OpenCV can read')
@@ -176,6 +184,7 @@ def run(args: argparse.Namespace) -> PlaneCalibration:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    quiet_opencv()
     try:
         args = build_parser().parse_args(argv)
         cal = run(args)

@@ -36,9 +36,13 @@ from scan_ros import names
 from scan_ros.config import ConfigError, field_info, from_mapping, setting
 from scan_ros.hardware.camera.config import CameraSourceConfig, make_source
 from scan_ros.hardware.camera.pushed import PushSource, image_from_fields
-from scan_ros.hardware.camera.sim import (SimCameraConfig, SimulatedCamera, sim_camera_model,
-                                          sim_style)
-from scan_ros.hardware.camera.source import CameraError, FrameGrabber, FrameSource
+from scan_ros.hardware.camera.sim import (
+    SimCameraConfig,
+    SimulatedCamera,
+    sim_camera_model,
+    sim_style,
+)
+from scan_ros.hardware.camera.source import CameraError, FrameGrabber, FrameSource, quiet_opencv
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.parameters import declare_config, validate_changes
 from scan_ros.tracking.annotate import annotate
@@ -319,6 +323,7 @@ class CameraNode(Node):
 
 
 def main(args=None) -> None:
+    quiet_opencv()
     rclpy.init(args=args)
     node = None
     try:

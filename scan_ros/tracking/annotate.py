@@ -33,7 +33,7 @@ def annotate(image: np.ndarray, result: TrackResult | None, base_px: np.ndarray 
     if result is not None:
         state = result.state if result.ok else f'{result.state}: {result.reason}'
         if result.ok and result.tip_m is not None:
-            state += '  tip x %.2f z %.2f mm' % (1000 * result.tip_m[0], 1000 * result.tip_m[2])
+            state += f'  tip x {1000 * result.tip_m[0]:.2f} z {1000 * result.tip_m[2]:.2f} mm'
         text = f'{text}  {state}' if text else state
     if text:
         cv2.putText(out, text, (8, int(24 * scale) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * scale,

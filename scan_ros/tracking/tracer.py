@@ -31,6 +31,7 @@ class TraceParams:
     diameter_px: float
     max_gap_px: float
     max_length_px: float
+    end_zone_px: float = np.inf           # past this walked length a lost tube is its end
     min_contrast: float = 20.0
     dark: bool = True                     # tube darker than the background
     exclusion_px: np.ndarray | None = None  # polygon (k, 2) the walk must not enter (base)
@@ -72,8 +73,9 @@ class Tracer:
         self._ds = float(s[1] - s[0])
         a = 0.3 * min(params.step_px, d)
         o = np.linspace(-a, a, self.LINES).astype(np.float32)
-        self._S = np.ascontiguousarray(np.broadcast_to(s[None, :], (self.LINES, n)))
-        self._O = np.ascontiguousarray(np.broadcast_to(o[:, None], (self.LINES, n)))
+        # (LINES, n, 2) sample offsets (across, along); rotated into the image per profile
+        grid = np.stack(np.broadcast_arrays(s[None, :], o[:, None]), axis=-1)
+        self._grid = np.ascontiguousarray(grid, dtype=np.float32)
         self._n = n
         self._q = max(2, n // 6)
         centre = np.flatnonzero(np.abs(s) < 0.9 * d)
@@ -96,10 +98,11 @@ class Tracer:
         None when no tube of about the right width stands out there. Grey levels are
         returned as sums over the profile's lines (sign-flipped for a dark tube).
         """
-        xs = self._S * -dy + self._O * dx + cx
-        ys = self._S * dx + self._O * dy + cy
-        raw = cv2.remap(gray, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        v = raw.sum(axis=0, dtype=np.float32)
+        rot = np.array([[-dy, dx], [dx, dy]], np.float32)
+        coords = self._grid @ rot
+        coords += np.array([cx, cy], np.float32)
+        raw = cv2.remap(gray, coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        v = np.add.reduce(raw, axis=0, dtype=np.float32)
         if self._sign < 0:
             v = -v
         q = self._q
@@ -200,7 +203,7 @@ class Tracer:
                 length += sn
             else:
                 gap += step_px
-                if gap > p.max_gap_px:
+                if gap > p.max_gap_px or length >= p.end_zone_px:
                     break
                 dx, dy = ex, ey
                 measured.append(False)

@@ -184,6 +184,7 @@ class BackboneTracker:
             max_gap_px=cfg.max_gap_m * ppm,
             max_length_px=(length * (1 + cfg.length_tolerance) + cfg.marker_diameter_m
                            + cfg.max_gap_m) * ppm,
+            end_zone_px=length * (1 - cfg.length_tolerance) * ppm - 2 * cfg.step_m * ppm,
             min_contrast=cfg.min_contrast, dark=cfg.foreground == 'dark', exclusion_px=excl))
         self.marker = None
         if cfg.marker_color != 'none':

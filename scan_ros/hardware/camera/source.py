@@ -17,9 +17,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from scan_ros.hardware.interfaces import DeviceError
+
+
+def quiet_opencv() -> None:
+    """Keep OpenCV's own warnings (missing file, camera gone) off stderr: we report them."""
+    if hasattr(cv2, 'setLogLevel'):
+        cv2.setLogLevel(2)   # errors only
 
 
 class CameraError(DeviceError):

@@ -1,0 +1,109 @@
+"""camera_calibrate: writes a calibration the tracker can use; bad input is one line."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+from camera_scenes import bench_camera, model_shapes
+
+from scan_ros.cli.camera_calibrate import main
+from scan_ros.hardware.camera.render import ManipulatorRenderer, RenderStyle, render_checkerboard
+from scan_ros.tracking.calibration import PlaneCalibration
+from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig
+
+
+def _points(cam) -> tuple[str, str]:
+    o, a = cam.project(np.array([[0.0, 0.0, 0.005], [0.0, 0.0, 0.035]]))
+    return f'{o[0]:.3f},{o[1]:.3f}', f'{a[0]:.3f},{a[1]:.3f}'
+
+
+def test_checkerboard_file_to_tracking(tmp_path, capsys):
+    """Calibrate on a rendered board, then track a rendered manipulator through the file."""
+    cam = bench_camera(tilt_rad=(0.2, 0.0))
+    board, _ = render_checkerboard(cam, 9, 6, 0.005, first_corner_xz=(-0.02, 0.04))
+    cv2.imwrite(str(tmp_path / 'board.png'), board)
+    origin, axis = _points(cam)
+    out = tmp_path / 'cal.yaml'
+    code = main(['checkerboard', '--image', str(tmp_path / 'board.png'), '--board', '9x6',
+                 '--square-m', '0.005', '--origin-px', origin, '--axis-px', axis,
+                 '-o', str(out)])
+    printed = capsys.readouterr().out.strip()
+    assert code == 0 and printed.startswith(f'wrote {out}') and '\n' not in printed
+    cal = PlaneCalibration.load(out)
+    renderer = ManipulatorRenderer(cam, RenderStyle())
+    tracker = BackboneTracker(cal, TrackerConfig(confirm_frames=1))
+    label, shape = model_shapes()[3]
+    res = tracker.measure(renderer.render(shape))
+    assert res.ok, res.reason
+    # the origin and axis were picked at sub-pixel precision here; by hand expect ~1 px
+    assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.1e-3
+
+
+def test_two_point_from_an_image(tmp_path, capsys):
+    cam = bench_camera()
+    img = ManipulatorRenderer(cam, RenderStyle()).render(model_shapes()[0][1])
+    cv2.imwrite(str(tmp_path / 'straight.png'), img)
+    origin, axis = _points(cam)
+    out = tmp_path / 'two.yaml'
+    assert main(['two-point', '--image', str(tmp_path / 'straight.png'), '--origin-px', origin,
+                 '--axis-px', axis, '--distance-m', '0.03', '-o', str(out)]) == 0
+    cal = PlaneCalibration.load(out)
+    tip_px = cam.project(np.array([[0.0, 0.0, 0.043]]))
+    assert cal.pixels_to_plane(tip_px)[0] == pytest.approx([0.0, 0.043], abs=2e-5)
+    assert 'two_point' in capsys.readouterr().out
+
+
+def _one_line_error(capsys, argv, code):
+    assert main(argv) == code
+    err = capsys.readouterr().err.strip()
+    assert err.startswith('camera_calibrate: error: ') and '\n' not in err, err
+    return err
+
+
+def test_errors_are_one_line(tmp_path, capsys):
+    blank = tmp_path / 'blank.png'
+    cv2.imwrite(str(blank), np.full((480, 640, 3), 128, np.uint8))
+    base = ['--origin-px', '320,400', '--axis-px', '320,100', '-o', str(tmp_path / 'c.yaml')]
+    err = _one_line_error(capsys, ['checkerboard', '--image', str(blank), '--board', '9x6',
+                                   '--square-m', '0.005', *base], 3)
+    assert 'no 9x6 checkerboard' in err
+    err = _one_line_error(capsys, ['checkerboard', '--image', str(blank), '--board', 'nine',
+                                   '--square-m', '0.005', *base], 2)
+    assert '--board' in err
+    err = _one_line_error(capsys, ['two-point', '--image', str(tmp_path / 'missing.png'),
+                                   '--distance-m', '0.03', *base], 2)
+    assert 'missing.png' in err
+    err = _one_line_error(capsys, ['two-point', '--image', str(blank), *base], 2)
+    assert '--distance-m' in err
+    err = _one_line_error(capsys, ['two-point', '--image', str(blank), '--distance-m', '-1',
+                                   *base], 2)
+    assert '> 0' in err
+    err = _one_line_error(capsys, ['two-point', '--device', '/dev/video_missing',
+                                   '--distance-m', '0.03', *base], 3)
+    assert '/dev/video_missing' in err
+    err = _one_line_error(capsys, ['two-point', '--image', str(blank), '--distance-m', '0.03',
+                                   '--origin-px', '1,2', '--axis-px', '1,2',
+                                   '-o', str(tmp_path / 'c.yaml')], 3)
+    assert 'apart' in err
+    err = _one_line_error(capsys, ['two-point', '--image', str(blank), '--distance-m', '0.03',
+                                   '--origin-px', '320,400', '--axis-px', '320,100',
+                                   '-o', str(tmp_path / 'no_dir' / 'c.yaml')], 2)
+    assert 'cannot write' in err
+    _one_line_error(capsys, [], 2)
+
+
+def test_console_script_has_no_traceback(tmp_path):
+    exe = shutil.which('camera_calibrate')
+    cmd = [exe] if exe else [sys.executable, '-m', 'scan_ros.cli.camera_calibrate']
+    proc = subprocess.run([*cmd, 'two-point', '--image', str(tmp_path / 'none.png'),
+                           '--origin-px', '1,1', '--axis-px', '1,100', '--distance-m', '0.03',
+                           '-o', str(tmp_path / 'c.yaml')],
+                          capture_output=True, text=True, timeout=60, env=dict(os.environ))
+    assert proc.returncode == 2
+    assert proc.stderr.count('\n') == 1 and 'Traceback' not in proc.stderr
