@@ -30,3 +30,24 @@
     reconnect_max_s: 5.0
     stale_after_s: 0.5
 # --- end of tension_node ---
+
+# --- camera_node (owner: camera; docs/interfaces.md "camera_node") ---
+/**/camera_node:
+  ros__parameters:
+    source: v4l2
+    # the MOKOSE UC30's modes are unconfirmed: check v4l2-ctl -d /dev/video0 --list-formats-ext
+    # and watch the camera status for "camera mode differs from the request"
+    device: /dev/video0         # better: /dev/v4l/by-id/usb-...-video-index0
+    width: 1280
+    height: 720
+    fps: 30.0
+    pixel_format: MJPG
+    # write it with camera_calibrate (see docs/interfaces.md) and put its absolute path here;
+    # until then the node captures but reports "no calibration" and publishes no tip
+    calibration_file: ''
+    marker_color: none          # set to the bead's colour if the tip carries one
+    foreground: dark            # the nitinol tube on a light background
+    manipulator_length_m: 0.038
+    base_z_m: 0.005
+    publish_debug_image: false
+# --- end of camera_node ---

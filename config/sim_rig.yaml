@@ -9,3 +9,21 @@
     channels: [cable_a, cable_b]
     stale_after_s: 0.5
 # --- end of tension_node ---
+
+# --- camera_node (owner: camera; docs/interfaces.md "camera_node") ---
+/**/camera_node:
+  ros__parameters:
+    # in-process the simulated rig passes its shape_source; the camera renders that shape
+    source: sim
+    width: 1280
+    height: 720
+    fps: 30.0
+    marker_color: red           # the sim draws the bead in this colour
+    sim_field_of_view_m: 0.12
+    sim_distance_m: 0.25
+    sim_centre_z_m: 0.019
+    sim_noise_std: 3.0
+    sim_blur_sigma_px: 0.8
+    sim_lighting_variation: 0.05
+    publish_debug_image: false
+# --- end of camera_node ---

@@ -184,3 +184,12 @@ def test_tracker_parameters_apply_at_runtime(ros_context, spin):
                     and 'marker' in node.result.reason, 3.0)
     finally:
         node.destroy_node()
+
+
+def test_rig_parameter_files_load():
+    from scan_ros.config import config_path, load_section
+    from scan_ros.nodes.camera_node import CameraNodeConfig
+    sim = load_section(CameraNodeConfig, config_path('sim_rig.yaml'), 'camera_node')
+    real = load_section(CameraNodeConfig, config_path('real_rig.yaml'), 'camera_node')
+    assert sim.source == 'sim' and sim.marker_color == 'red'
+    assert real.source == 'v4l2' and real.pixel_format == 'MJPG'

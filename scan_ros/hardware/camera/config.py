@@ -40,7 +40,7 @@ class CameraSourceConfig:
     file_rate_hz: float = setting(0.0, 'replay rate; 0 = as recorded (folders: 30)',
                                   low=0.0, high=1000.0, read_only=True)
     reconnect_interval_s: float = setting(1.0, 'wait before reopening a failed camera [s]',
-                                          low=0.05, high=60.0)
+                                          low=0.05, high=60.0, read_only=True)
 
 
 def make_source(cfg: CameraSourceConfig, *, sim_camera: CameraModel | None = None,

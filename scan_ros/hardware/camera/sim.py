@@ -30,25 +30,29 @@ from scan_ros.tracking.calibration import CameraModel
 
 @dataclass
 class SimCameraConfig:
-    """How the simulated camera sees the bench (camera_node parameters ``sim_*``)."""
+    """How the simulated camera sees the bench (camera_node parameters ``sim_*``, read-only)."""
 
-    sim_field_of_view_m: float = setting(0.12, 'width of the bending plane seen by the '
-                                         'simulated camera [m]', low=0.01, high=2.0)
+    sim_field_of_view_m: float = setting(
+        0.12, 'width of the bending plane seen by the simulated camera [m]',
+        low=0.01, high=2.0, read_only=True)
     sim_distance_m: float = setting(0.25, 'simulated camera to bending plane [m]',
-                                    low=0.02, high=5.0)
+                                    low=0.02, high=5.0, read_only=True)
     sim_centre_x_m: float = setting(0.0, 'plane point x at the image centre [m]',
-                                    low=-1.0, high=1.0)
+                                    low=-1.0, high=1.0, read_only=True)
     sim_centre_z_m: float = setting(0.019, 'plane point z at the image centre [m]',
-                                    low=-1.0, high=1.0)
-    sim_tilt_deg: float = setting(0.0, 'tilt of the simulated camera about the image x axis '
-                                  '(an oblique view) [deg]', low=-60.0, high=60.0)
+                                    low=-1.0, high=1.0, read_only=True)
+    sim_tilt_deg: float = setting(
+        0.0, 'tilt of the simulated camera about the image x axis (an oblique view) [deg]',
+        low=-60.0, high=60.0, read_only=True)
     sim_noise_std: float = setting(3.0, 'sensor noise of the simulated camera [grey levels]',
-                                   low=0.0, high=50.0)
+                                   low=0.0, high=50.0, read_only=True)
     sim_blur_sigma_px: float = setting(0.8, 'optical blur of the simulated camera [px]',
-                                       low=0.0, high=10.0)
-    sim_lighting_variation: float = setting(0.05, 'relative brightness swing of the '
-                                            'simulated lighting', low=0.0, high=0.5)
-    sim_seed: int = setting(0, 'random seed of the simulated image noise', low=0, high=2**31 - 1)
+                                       low=0.0, high=10.0, read_only=True)
+    sim_lighting_variation: float = setting(
+        0.05, 'relative brightness swing of the simulated lighting', low=0.0, high=0.5,
+        read_only=True)
+    sim_seed: int = setting(0, 'random seed of the simulated image noise', low=0,
+                            high=1000000, read_only=True)
 
 
 def sim_camera_model(width: int, height: int, cfg: SimCameraConfig) -> CameraModel:
