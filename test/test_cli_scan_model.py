@@ -42,6 +42,10 @@ def test_sweep_csv_and_compare():
     assert angles == sorted(angles) and angles[0] == 0.0
     cmp = json.loads(run('compare', '--moment', '0.009', '--json').stdout)
     assert cmp['scan']['bending_angle_rad'] > cmp['rectangular']['bending_angle_rad']
+    # at the same bending angle SCAN needs less moment and strains less (paper Sec. II-E)
+    same = cmp['rectangular_same_angle']
+    assert same['tip_moment_nm'] > 0.009 and cmp['moment_saving'] > 0.1
+    assert cmp['scan']['peak_strain'] < same['peak_strain']
 
 
 def test_calibrate_csv(tmp_path):

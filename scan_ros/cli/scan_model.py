@@ -161,16 +161,35 @@ def cmd_sweep(model: ScanModel, args) -> None:
                   f'{tip[0] * 1e3:11.3f} {tip[2] * 1e3:11.3f} {shape.max_peak_strain * 100:11.3f}')
 
 
-def cmd_compare(params, args) -> None:
-    out = {}
-    for design in ('scan', 'rectangular'):
-        shape = ScanModel(params.replace(design=design)).solve(tip_moment_nm=args.moment)
+def compare_designs(params, moment_nm: float) -> dict:
+    """SCAN against the rectangular notch (paper Sec. II-E): the same tip moment, and the
+    rectangular design at the moment that bends it as far as SCAN (strain at equal angle)."""
+    from scipy.optimize import brentq
+
+    scan_model = ScanModel(params.replace(design='scan'))
+    rect_model = ScanModel(params.replace(design='rectangular'))
+    out = {'tip_moment_nm': moment_nm}
+    for design, model in (('scan', scan_model), ('rectangular', rect_model)):
+        shape = model.solve(tip_moment_nm=moment_nm)
         out[design] = {'bending_angle_rad': shape.bending_angle_rad,
                        'bending_angle_deg': math.degrees(shape.bending_angle_rad),
                        'peak_strain': shape.max_peak_strain}
-    out['tip_moment_nm'] = args.moment
-    ratio = out['scan']['bending_angle_rad'] / out['rectangular']['bending_angle_rad']
-    out['angle_gain'] = ratio - 1
+    target = out['scan']['bending_angle_rad']
+    out['angle_gain'] = target / out['rectangular']['bending_angle_rad'] - 1
+    if moment_nm > 0:
+        def gap(m: float) -> float:
+            return rect_model.solve(tip_moment_nm=m).bending_angle_rad - target
+        needed = brentq(gap, moment_nm, 4 * moment_nm, xtol=1e-9)
+        same = rect_model.solve(tip_moment_nm=needed)
+        out['rectangular_same_angle'] = {'tip_moment_nm': needed,
+                                         'peak_strain': same.max_peak_strain}
+        out['moment_saving'] = 1 - moment_nm / needed
+        out['strain_saving'] = 1 - out['scan']['peak_strain'] / same.max_peak_strain
+    return out
+
+
+def cmd_compare(params, args) -> None:
+    out = compare_designs(params, args.moment)
     if args.json:
         print(json.dumps(out))
         return
@@ -180,6 +199,12 @@ def cmd_compare(params, args) -> None:
         print(f"{design:12s} angle {d['bending_angle_deg']:8.2f} deg   "
               f"peak strain {d['peak_strain'] * 100:.3f} %")
     print(f"SCAN bends {out['angle_gain'] * 100:.1f} % further")
+    if 'rectangular_same_angle' in out:
+        same = out['rectangular_same_angle']
+        print(f"to bend as far the rectangular notch needs {same['tip_moment_nm'] * 1e3:.2f} N mm "
+              f"and reaches {same['peak_strain'] * 100:.3f} % strain: SCAN needs "
+              f"{out['moment_saving'] * 100:.1f} % less moment and "
+              f"{out['strain_saving'] * 100:.1f} % less strain")
 
 
 def cmd_calibrate(params, args) -> None:
