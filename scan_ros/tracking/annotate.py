@@ -7,12 +7,12 @@ import numpy as np
 
 from scan_ros.tracking.tracker import TrackResult
 
-GREEN, YELLOW, RED, CYAN = (60, 200, 60), (0, 220, 255), (40, 40, 230), (230, 200, 0)
+GREEN, YELLOW, CYAN = (60, 200, 60), (0, 220, 255), (230, 200, 0)
 
 
 def annotate(image: np.ndarray, result: TrackResult | None, base_px: np.ndarray | None = None,
              text: str = '') -> np.ndarray:
-    """A copy of ``image`` with the traced backbone, the tip and the tracking state."""
+    """A copy of ``image``: the walk (green, bridged yellow), the tip (white cross), the state."""
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     h = out.shape[0]
     scale = max(0.4, h / 900.0)
@@ -28,8 +28,9 @@ def annotate(image: np.ndarray, result: TrackResult | None, base_px: np.ndarray 
             cv2.line(out, tuple(int(v) for v in np.round(pts[i - 1])),
                      tuple(int(v) for v in np.round(pts[i])), colour, thick, cv2.LINE_AA)
     if result is not None and result.ok and result.tip_px is not None:
-        cv2.drawMarker(out, tuple(int(v) for v in np.round(result.tip_px)), RED,
-                       cv2.MARKER_CROSS, int(24 * scale), thick + 1)
+        tip = tuple(int(v) for v in np.round(result.tip_px))
+        cv2.drawMarker(out, tip, (0, 0, 0), cv2.MARKER_CROSS, int(24 * scale), thick + 3)
+        cv2.drawMarker(out, tip, (255, 255, 255), cv2.MARKER_CROSS, int(24 * scale), thick + 1)
     if result is not None:
         state = result.state if result.ok else f'{result.state}: {result.reason}'
         if result.ok and result.tip_m is not None:

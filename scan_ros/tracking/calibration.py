@@ -354,15 +354,17 @@ def calibrate_checkerboard(images: Sequence[np.ndarray], cols: int, rows: int, s
     if h_board is None:
         raise CalibrationError('checkerboard homography failed (degenerate corners)')
     rms_px = _board_rms(h_board, und, obj2)
-    if plane_offset_m != 0.0:
-        ok, rvec, tvec = cv2.solvePnP(obj3, corners[0].reshape(-1, 1, 2), k, dist)
+    if k is not None:
+        # the board's pose in the camera frame (kept for reference; needed for an offset)
+        _, rvec, tvec = cv2.solvePnP(obj3, corners[0].reshape(-1, 1, 2), k, dist)
         r = _rotation(rvec)
         t = tvec.ravel()
-        normal = r[:, 2] if np.dot(r[:, 2], t) < 0 else -r[:, 2]  # toward the camera
-        to_px = k @ np.column_stack([r[:, 0], r[:, 1], t + plane_offset_m * normal])
-        h_board = np.linalg.inv(to_px)
-        info.update(plane_offset_m=float(plane_offset_m), board_rvec=rvec.ravel().tolist(),
-                    board_tvec=t.tolist())
+        info.update(board_rvec=rvec.ravel().tolist(), board_tvec_m=t.tolist())
+        if plane_offset_m != 0.0:
+            normal = r[:, 2] if np.dot(r[:, 2], t) < 0 else -r[:, 2]  # toward the camera
+            to_px = k @ np.column_stack([r[:, 0], r[:, 1], t + plane_offset_m * normal])
+            h_board = np.linalg.inv(to_px)
+            info['plane_offset_m'] = float(plane_offset_m)
     board_cal = PlaneCalibration(w0, h0, h_board / h_board[2, 2], k, dist)
     o_b, a_b = board_cal.pixels_to_plane(np.array([origin_px, axis_px], dtype=float))
     dz, dx = _axes_in_image(origin_px, axis_px, x_side)

@@ -177,7 +177,10 @@ class FrameGrabber:
             self.captured += 1
             self._stamps.append(time.monotonic())
         if self.on_frame is not None:
-            self.on_frame()
+            try:
+                self.on_frame()
+            except Exception:  # the consumer is gone (node destroyed, context shut down)
+                pass
 
     # --- consumer side ------------------------------------------------------------------
     def take(self) -> Frame | None:
