@@ -29,6 +29,9 @@ setup(
             'experiment_node = scan_ros.nodes.experiment_node:main',
             'bringup = scan_ros.nodes.bringup:main',
             'scan_report = scan_ros.cli.scan_report:main',
+            'camera_node = scan_ros.nodes.camera_node:main',
+            'camera_calibrate = scan_ros.cli.camera_calibrate:main',
+            'tension_node = scan_ros.nodes.tension_node:main',
         ],
     },
 )
