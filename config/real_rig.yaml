@@ -51,3 +51,34 @@
     base_z_m: 0.005
     publish_debug_image: false
 # --- end of camera_node ---
+
+# --- bringup and experiment_node (owner: experiments; docs/interfaces.md "experiment_node") ---
+# bringup --params-file config/real_rig.yaml: every node opens its real device.
+bringup:
+  ros__parameters:
+    rig: hardware
+    threads: 6
+
+/**/experiment_node:
+  ros__parameters:
+    rig: bench                  # stiffness forces: prompt the operator, wait for experiment/confirm
+    protocol: free_bending
+    output_dir: ''              # '' = $SCAN_RUNS_DIR or ./scan_runs
+    # the paper's protocols (defaults): 0 -> 4 N by 0.5 N three times; 0.1 - 0.4 N lateral
+    tension_max_n: 4.0
+    tension_step_n: 0.5
+    cycles: 3
+    stiffness_tensions_n: [0.0, 2.0]
+    # real load cells and camera are noisier and slower than the simulation: longer windows
+    settle_window_s: 1.0
+    min_dwell_s: 1.0
+    settle_timeout_s: 30.0
+    tension_tolerance_n: 0.08
+    tension_spread_n: 0.1
+    tip_tolerance_m: 0.0003
+    tension_rate_n_s: 1.0
+    approach_band_n: 0.2
+    approach_rate_n_s: 0.3
+    ready_timeout_s: 30.0
+    confirm_timeout_s: 0.0      # wait for the operator as long as it takes
+# --- end of bringup and experiment_node ---

@@ -27,3 +27,29 @@
     sim_lighting_variation: 0.05
     publish_debug_image: false
 # --- end of camera_node ---
+
+# --- bringup and experiment_node (owner: experiments; docs/interfaces.md "experiment_node") ---
+# bringup: this file describes the simulated rig, so bringup builds one SimulatedRig (the
+# sim section) for the servo, tension and camera nodes of its process.
+bringup:
+  ros__parameters:
+    rig: sim
+    threads: 6
+
+/**/experiment_node:
+  ros__parameters:
+    rig: sim                    # tip forces through sim/tip_wrench
+    protocol: free_bending
+    output_dir: ''              # '' = $SCAN_RUNS_DIR or ./scan_runs
+    # the simulated rig's noise is known (5 mN load cells, sub-pixel camera): short windows
+    settle_window_s: 0.35
+    min_dwell_s: 0.3
+    settle_timeout_s: 8.0
+    tension_tolerance_n: 0.05
+    tension_spread_n: 0.06
+    tip_tolerance_m: 0.0003
+    tension_rate_n_s: 2.0
+    approach_band_n: 0.2
+    approach_rate_n_s: 0.5
+    ready_timeout_s: 20.0
+# --- end of bringup and experiment_node ---

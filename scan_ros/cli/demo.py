@@ -24,11 +24,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-# Settling for the simulated rig: its noise is known (5 mN on the load cells, sub-pixel
-# camera), so the windows can be short; the bench file uses longer ones.
-DEMO_SETTLE = {'settle_window_s': 0.35, 'min_dwell_s': 0.3, 'settle_timeout_s': 8.0,
-               'tension_tolerance_n': 0.05, 'tension_spread_n': 0.06,
-               'tip_tolerance_m': 3e-4, 'poll_period_s': 0.02}
+# The demo's simulated camera: a smaller image at a lower rate than the camera node's sim
+# defaults, so the whole protocol fits the 2-minute budget on a 2-core machine (the tip is
+# still tracked to a few hundredths of a millimetre); the model only needs the settled state.
+DEMO_NODES = {'camera_node': {'width': 640, 'height': 360, 'fps': 20.0},
+              'model_node': {'max_rate_hz': 30.0}}
 
 
 @dataclass
@@ -47,7 +47,8 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
              step_n: float = 0.5, true_modulus_pa: float = 60e9, true_friction: float = 0.10,
              run_name: str = '', settle: dict[str, Any] | None = None, report: bool = True,
              namespace: str = 'scan', say: Callable[[str], None] = print,
-             sim_overrides: dict[str, Any] | None = None) -> DemoResult:
+             sim_overrides: dict[str, Any] | None = None,
+             node_overrides: dict[str, dict[str, Any]] | None = None) -> DemoResult:
     """Free bending on the simulated rig, then calibration and report (see module docs)."""
     from scan_ros.experiments.report import make_report
     from scan_ros.nodes.bringup import Bringup
@@ -57,13 +58,15 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
         'rig': 'sim', 'protocol': 'free_bending', 'output_dir': str(Path(output).resolve()),
         'run_name': run_name, 'cycles': int(cycles), 'tension_max_n': float(max_tension_n),
         'tension_step_n': float(step_n), 'autostart': False}
-    exp_params.update(DEMO_SETTLE)
     exp_params.update(settle or {})
     sim = {'youngs_modulus_pa': float(true_modulus_pa),
            'friction_coefficient': float(true_friction)}
     sim.update(sim_overrides or {})
-    bringup = Bringup(namespace=namespace, overrides={'experiment_node': exp_params},
-                      sim_overrides=sim)
+    overrides: dict[str, dict[str, Any]] = {k: dict(v) for k, v in DEMO_NODES.items()}
+    for name, values in (node_overrides or {}).items():
+        overrides.setdefault(name, {}).update(values)
+    overrides['experiment_node'] = exp_params
+    bringup = Bringup(namespace=namespace, overrides=overrides, sim_overrides=sim)
     state, run_dir, started = 'failed', None, time.monotonic()
     try:
         bringup.start()
