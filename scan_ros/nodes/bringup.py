@@ -237,6 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--autostart', action='store_true',
                         help='start the configured experiment at once')
     args = parser.parse_args(argv)
+    from rclpy.exceptions import NameValidationException, ParameterException
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
     signal.signal(signal.SIGTERM, _interrupt)
     overrides = {'experiment_node': {'autostart': True}} if args.autostart else None
@@ -251,6 +252,9 @@ def main(argv: list[str] | None = None) -> int:
         pass
     except ConfigError as exc:
         print(f'bringup: {exc}', file=sys.stderr)
+        code = 2
+    except (ParameterException, NameValidationException) as exc:
+        print(f'bringup: {str(exc).splitlines()[0]}', file=sys.stderr)
         code = 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback; safe shutdown below
         print(f'bringup: {type(exc).__name__}: {exc}', file=sys.stderr)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import threading
 import time
 from dataclasses import asdict
@@ -25,6 +26,7 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -571,16 +573,22 @@ class _RosRigIO(RigIO):
         node.publish_tip_force((0.0, 0.0, 0.0), sim=node.config.rig == 'sim')
         if node.config.rig == 'bench':
             node.publish_prompt('Run over: remove the load from the tip.')
-        self._call(node._release, Trigger.Request(), 'release cables')
-        self._call(node._torque, SetBool.Request(data=False), 'torque off')
-        node.get_logger().info('rig left safe: setpoints 0, cables released, torque off')
+        released = self._call(node._release, Trigger.Request(), 'release cables')
+        torque_off = self._call(node._torque, SetBool.Request(data=False), 'torque off')
+        if released and torque_off:
+            node.get_logger().info('rig left safe: setpoints 0, cables released, torque off')
+        else:
+            node.get_logger().warning(
+                'setpoints 0 sent, but servo_node did not confirm the release and torque off '
+                '(its own shutdown turns torque off when it exits)')
 
 
 def _raise_interrupt(signum, frame):  # SIGTERM from launch -> the same path as Ctrl-C
     raise KeyboardInterrupt
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
+    code = 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
     signal.signal(signal.SIGTERM, _raise_interrupt)
@@ -592,15 +600,17 @@ def main(args: list[str] | None = None) -> None:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ConfigError as exc:
-        print(f'experiment_node: {exc}')
+    except (ConfigError, ParameterException, NameValidationException) as exc:
+        print(f'experiment_node: {str(exc).splitlines()[0]}', file=sys.stderr)
+        code = 2
     finally:
         if node is not None:
             node.shutdown(executor)
             node.destroy_node()
         executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
+    return code
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
