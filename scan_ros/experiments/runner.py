@@ -199,14 +199,15 @@ class SettleDetector:
         return True
 
     def summary(self, now: float) -> dict[str, Any]:
-        """Window means and spreads (whatever samples the window holds)."""
+        """Window means and spreads; with an empty window (a stream stalled), the newest
+        samples taken since the step began."""
         out: dict[str, Any] = {}
-        window = self._window(self.tensions, now)
+        window = self._window(self.tensions, now) or list(self.tensions)[-1:]
         for cable in self.setpoints:
             values = [t[cable] for _, t in window if cable in t]
             out[cable] = (float(np.mean(values)) if values else math.nan,
                           float(np.std(values)) if values else math.nan)
-        tips = [p for _, p in self._window(self.tips, now)]
+        tips = [p for _, p in (self._window(self.tips, now) or list(self.tips)[-1:])]
         out['tip'] = np.mean(tips, axis=0) if tips else None
         out['tip_std'] = np.std(tips, axis=0) if tips else None
         out['tip_samples'] = len(tips)
@@ -300,9 +301,12 @@ class ProtocolRunner:
             if now - start >= cfg.settle_timeout_s:
                 break
             io.wait(cfg.poll_period_s)
+        # the statistics of the window that was judged (a later snapshot could find it
+        # emptied by a late sample); the arrays (backbone, model) from the newest snapshot
+        stats = detector.summary(now)
+        judged = now
         snap = io.snapshot()
-        stats = detector.summary(snap.time_s)
-        record = self._record(step, snap, stats, settled, snap.time_s - start, t0_wall)
+        record = self._record(step, snap, stats, settled, judged - start, t0_wall)
         self._durations.append(self._wall() - t0_wall)
         io.step_finished(step, record)
         return record

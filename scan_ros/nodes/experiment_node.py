@@ -36,7 +36,7 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from scan_ros import names
-from scan_ros.config import ConfigError
+from scan_ros.config import ConfigError, check_value, field_info
 from scan_ros.experiments.protocols import ProtocolConfig, Step, build_steps
 from scan_ros.experiments.runner import (
     ExperimentAbortedError,
@@ -168,13 +168,14 @@ class ExperimentNode(Node):
 
     def _reload_parameters(self) -> None:
         """Take the present parameter values (they may have been set since start-up)."""
-        from scan_ros.config import field_info
         for cls, attr in ((ExperimentConfig, 'config'), (ProtocolConfig, 'protocol_config'),
                           (SettleConfig, 'settle_config')):
-            values = {f.name: self.get_parameter(f.name).value for f, _ in field_info(cls)}
+            values = {}
             for f, default in field_info(cls):
-                if isinstance(default, list) and values[f.name] is None:
-                    values[f.name] = []
+                value = self.get_parameter(f.name).value
+                if isinstance(default, list) and value is None:
+                    value = []
+                values[f.name] = check_value(cls, f.name, value, default)
             setattr(self, attr, cls(**values))
         self.protocol_config.check()
 
