@@ -49,7 +49,8 @@ def test_stiffness_report_measures_what_the_model_predicts(tmp_path):
     assert lateral['0']['force_n'] == pytest.approx([0.1, 0.2, 0.3])
     expected = model_lateral(params, 0.0, np.array([0.1, 0.2, 0.3]))
     assert lateral['0']['displacement_m'] == pytest.approx(expected, abs=1e-6)  # solve tol
-    assert summary['lateral_stiffness_mm_per_n']['0'] == pytest.approx(expected[-1] * 1e3 / 0.3, rel=1e-4)
+    assert summary['lateral_stiffness_mm_per_n']['0'] == pytest.approx(
+        expected[-1] * 1e3 / 0.3, rel=1e-4)
     for name in summary['plots']:
         assert (out / name).stat().st_size > 0
     assert 'Lateral stiffness' in (out / 'summary.md').read_text()
