@@ -1,0 +1,341 @@
+"""The real servo bus: MX-28 servos through dynamixel_sdk 4.1.0, Protocol 1.0 or 2.0.
+
+One cycle is one GroupSyncWrite of goal positions and one group read of every servo's
+state: a BULK_READ on Protocol 1.0 (the contiguous block torque_enable..moving, plus the
+status packet's error byte, which carries P1's hardware errors), a GroupSyncRead on
+Protocol 2.0 (16 bytes of indirect data that the bus maps at open to torque enable,
+hardware error status, moving, load, velocity, position, voltage and temperature).
+
+All addresses come from :mod:`.control_table`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import termios
+import time
+from pathlib import Path
+
+import serial
+from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
+
+from scan_ros.hardware.dynamixel import control_table as ct
+from scan_ros.hardware.dynamixel.config import DynamixelConfig
+from scan_ros.hardware.interfaces import (
+    CommunicationError,
+    DeviceError,
+    PortLostError,
+    ServoBus,
+    ServoState,
+)
+
+_PORT_ERRORS = (serial.SerialException, OSError, termios.error)
+REBOOT_WAIT_S = 0.5     # an MX-28(2.0) answers again well within this after a REBOOT
+
+
+def ftdi_latency_warning(port: str, sysfs_root: str | os.PathLike = '/sys') -> str | None:
+    """A warning with the fix when ``port`` is an FTDI adapter whose latency timer is > 1 ms.
+
+    The FTDI driver holds received bytes for up to ``latency_timer`` ms (16 by default), so
+    every status packet arrives that late and the loop cannot pass ~30-60 Hz.
+    """
+    tty = os.path.basename(os.path.realpath(port))
+    timer = Path(sysfs_root) / 'bus' / 'usb-serial' / 'devices' / tty / 'latency_timer'
+    try:
+        latency_ms = int(timer.read_text().strip())
+    except (OSError, ValueError):
+        return None   # not an FTDI usb-serial device (or no sysfs): nothing to check
+    if latency_ms <= 1:
+        return None
+    return (f'{port}: FTDI latency timer of {tty} is {latency_ms} ms, which delays every '
+            f'status packet; fix: echo 1 | sudo tee /sys/bus/usb-serial/devices/{tty}/'
+            'latency_timer (or a udev rule ATTR{latency_timer}="1")')
+
+
+class Protocol1BulkRead:
+    """BULK_READ on Protocol 1.0 without dynamixel_sdk's GroupBulkRead.
+
+    In dynamixel_sdk 3.8.2 to 4.1.0 ``GroupBulkRead.txPacket`` passes a ``fast_option``
+    argument that ``Protocol1PacketHandler.bulkReadTx`` does not take, so every P1 bulk read
+    raises TypeError. This sends the same instruction through the packet handler's own
+    ``bulkReadTx(port, param, param_length)`` and collects each status packet with
+    ``readRx``, keeping each servo's error byte (which GroupBulkRead would drop).
+    """
+
+    def __init__(self, port: PortHandler, handler, items: list[tuple[int, int, int]]) -> None:
+        self.port, self.handler = port, handler
+        self.items = list(items)                    # (id, start address, length)
+        self.param = [b for dxl_id, address, length in self.items
+                      for b in (length, dxl_id, address)]
+
+    def txrx(self) -> dict[int, tuple[bytes, int]]:
+        """Send the BULK_READ; returns {id: (data, status error byte)}."""
+        result = self.handler.bulkReadTx(self.port, self.param, len(self.param))
+        if result != COMM_SUCCESS:
+            raise CommunicationError(f'bulk read not sent: '
+                                     f'{self.handler.getTxRxResult(result)}')
+        out = {}
+        for dxl_id, _, length in self.items:
+            data, result, error = self.handler.readRx(self.port, dxl_id, length)
+            if result != COMM_SUCCESS:
+                self.port.is_using = False
+                raise CommunicationError(f'servo {dxl_id} bulk read: '
+                                         f'{self.handler.getTxRxResult(result)}')
+            if len(data) != length:
+                raise CommunicationError(f'servo {dxl_id} bulk read: {len(data)} bytes '
+                                         f'instead of {length}')
+            out[dxl_id] = (bytes(data), error)
+        return out
+
+
+class DynamixelBus(ServoBus):
+    """MX-28 servos on one serial port (see :class:`DynamixelConfig`)."""
+
+    def __init__(self, config: DynamixelConfig, sysfs_root: str | os.PathLike = '/sys',
+                 logger: logging.Logger | None = None) -> None:
+        config.check()
+        self.config = config
+        self.table = ct.table_for(config.protocol)
+        self.sysfs_root = sysfs_root
+        self.log = logger or logging.getLogger(__name__)
+        self.warnings: list[str] = []          # open-time warnings, for diagnostics
+        self._port: PortHandler | None = None
+        self._handler = None
+        self._sync_write: GroupSyncWrite | None = None
+        self._reader = None
+        self._block = ct.state_block(self.table)
+        self._zero = dict(zip(config.servo_ids, config.zero_offsets_rad, strict=True))
+        self._sign = dict(zip(config.servo_ids, config.directions, strict=True))
+
+    # -- ServoBus ---------------------------------------------------------------------------
+
+    @property
+    def servo_ids(self) -> list[int]:
+        return list(self.config.servo_ids)
+
+    @property
+    def is_open(self) -> bool:
+        return self._port is not None
+
+    def open(self) -> None:
+        self.close()
+        cfg = self.config
+        if not os.path.exists(cfg.port):
+            raise PortLostError(f'{cfg.port}: no such port (adapter unplugged?)')
+        port = PortHandler(cfg.port)
+        try:
+            if not port.setBaudRate(cfg.baud_rate):
+                raise DeviceError(f'{cfg.port}: cannot set {cfg.baud_rate} bit/s')
+        except _PORT_ERRORS as exc:
+            raise PortLostError(f'{cfg.port}: cannot open ({_reason(exc)})') from None
+        self._port, self._handler = port, PacketHandler(float(cfg.protocol))
+        try:
+            self.warnings = []
+            warning = ftdi_latency_warning(cfg.port, self.sysfs_root)
+            if warning:
+                self.warnings.append(warning)
+                self.log.warning(warning)
+            for dxl_id in cfg.servo_ids:
+                self._check_model(dxl_id)
+                self._configure(dxl_id)
+            goal = self.table[self.table.goal_register]
+            self._sync_write = GroupSyncWrite(port, self._handler, goal.address, goal.size)
+            start, length = self._block
+            if cfg.protocol == '1.0':
+                self._reader = Protocol1BulkRead(port, self._handler,
+                                                 [(i, start, length) for i in cfg.servo_ids])
+            else:
+                self._reader = GroupSyncRead(port, self._handler, start, length)
+                for dxl_id in cfg.servo_ids:
+                    self._reader.addParam(dxl_id)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        port, self._port = self._port, None
+        self._sync_write = self._reader = None
+        if port is not None:
+            try:
+                port.closePort()
+            except Exception:  # noqa: BLE001 - the port may already be gone
+                pass
+
+    def set_torque(self, enabled: bool, servo_ids: list[int] | None = None) -> None:
+        for dxl_id in servo_ids if servo_ids is not None else self.config.servo_ids:
+            self._write(dxl_id, 'torque_enable', int(enabled))
+
+    def write_goal_positions(self, goals_rad: dict[int, float]) -> None:
+        if not goals_rad:
+            return
+        port, writer = self._need_open(), self._sync_write
+        goal = self.table[self.table.goal_register]
+        low, high = 0, ct.ENCODER_MAX  # joint mode (P1) / position mode (P2)
+        writer.clearParam()
+        for dxl_id, rad in goals_rad.items():
+            count = round((self._sign[dxl_id] * rad + self._zero[dxl_id]) / goal.unit)
+            raw = goal.to_raw(min(high, max(low, count)))
+            writer.addParam(dxl_id, list(raw.to_bytes(goal.size, 'little')))
+        result = self._sdk(writer.txPacket)
+        if result != COMM_SUCCESS:
+            port.is_using = False
+            raise CommunicationError(f'{self.config.port}: goal sync write failed: '
+                                     f'{self._handler.getTxRxResult(result)}')
+
+    def read_states(self) -> dict[int, ServoState]:
+        self._need_open()
+        start, _ = self._block
+        if self.config.protocol == '1.0':
+            replies = self._sdk(self._reader.txrx)
+            return {i: self._decode_p1(i, data, error, start) for i, (data, error)
+                    in replies.items()}
+        result = self._sdk(self._reader.txRxPacket)
+        if result != COMM_SUCCESS:
+            self._port.is_using = False
+            raise CommunicationError(f'{self.config.port}: sync read failed: '
+                                     f'{self._handler.getTxRxResult(result)}')
+        return {i: self._decode_p2(i) for i in self.config.servo_ids}
+
+    def clear_error(self, servo_id: int) -> None:
+        """P1: write Torque Limit back to Max Torque; P2: REBOOT, then map the state again."""
+        if self.config.protocol == '1.0':
+            self._write(servo_id, 'torque_limit', self._read(servo_id, 'max_torque'))
+            return
+        result, error = self._sdk(self._handler.reboot, self._need_open(), servo_id)
+        self._check(servo_id, 'reboot', result, error)
+        deadline = time.monotonic() + REBOOT_WAIT_S
+        while True:
+            _, result, _ = self._sdk(self._handler.ping, self._port, servo_id)
+            if result == COMM_SUCCESS or time.monotonic() > deadline:
+                break
+        self._configure(servo_id)
+
+    # -- helpers -------------------------------------------------------------------------------
+
+    def _need_open(self) -> PortHandler:
+        if self._port is None:
+            raise PortLostError(f'{self.config.port}: bus is not open')
+        return self._port
+
+    def _sdk(self, fn, *args):
+        """Call into the SDK; a vanished port becomes PortLostError (and closes the bus)."""
+        try:
+            return fn(*args)
+        except _PORT_ERRORS as exc:
+            self.close()
+            raise PortLostError(f'{self.config.port}: port lost ({_reason(exc)})') from None
+
+    def _check(self, dxl_id: int, what: str, result: int, error: int) -> None:
+        if result != COMM_SUCCESS:
+            if self._port is not None:
+                self._port.is_using = False
+            raise CommunicationError(f'{self.config.port}: servo {dxl_id} {what}: '
+                                     f'{self._handler.getTxRxResult(result)}')
+        words = self.table.status_error_words(error)
+        if self.config.protocol == '2.0':
+            words = [w for w in words if not w.startswith('alert')]
+        else:
+            words = [w for w in words if w not in self.table.hardware_errors.values()]
+        if words:
+            raise CommunicationError(f'{self.config.port}: servo {dxl_id} {what} refused: '
+                                     f'{", ".join(words)}')
+
+    def _read(self, dxl_id: int, name: str) -> int:
+        reg = self.table[name]
+        data, result, error = self._sdk(self._handler.readTxRx, self._need_open(), dxl_id,
+                                        reg.address, reg.size)
+        self._check(dxl_id, f'read {name}', result, error)
+        return reg.to_count(int.from_bytes(bytes(data), 'little'))
+
+    def _write(self, dxl_id: int, name: str, count: int) -> None:
+        reg = self.table[name]
+        data = list(reg.to_raw(count).to_bytes(reg.size, 'little'))
+        result, error = self._sdk(self._handler.writeTxRx, self._need_open(), dxl_id,
+                                  reg.address, reg.size, data)
+        self._check(dxl_id, f'write {name}', result, error)
+
+    def _check_model(self, dxl_id: int) -> None:
+        model, result, error = self._sdk(self._handler.ping, self._port, dxl_id)
+        if result != COMM_SUCCESS:
+            self._port.is_using = False
+            raise CommunicationError(
+                f'{self.config.port}: servo {dxl_id} does not answer at {self.config.baud_rate}'
+                f' bit/s on protocol {self.config.protocol} '
+                f'({self._handler.getTxRxResult(result)})')
+        if model != self.table.model_number:
+            raise DeviceError(f'{self.config.port}: servo {dxl_id} is model {model}, expected '
+                              f'{self.table.model_number} (MX-28 on protocol '
+                              f'{self.config.protocol})')
+
+    def _configure(self, dxl_id: int) -> None:
+        """Return delay and (P2) the indirect map; written only where they differ, since
+        both need torque off on P2 and switching torque off drops a held cable."""
+        delay = round(self.config.return_delay_s / self.table['return_delay_time'].unit)
+        need = []
+        if self._read(dxl_id, 'return_delay_time') != delay:
+            need.append(('return_delay_time', delay))
+        if self.config.protocol == '2.0':
+            wanted = [reg_address + k
+                      for name, _, size in ct.indirect_layout(self.table)
+                      for reg_address in [self.table[name].address] for k in range(size)]
+            first = self.table['indirect_address_1']
+            data, result, error = self._sdk(self._handler.readTxRx, self._port, dxl_id,
+                                            first.address, 2 * len(wanted))
+            self._check(dxl_id, 'read indirect addresses', result, error)
+            present = [data[2 * k] | (data[2 * k + 1] << 8) for k in range(len(wanted))]
+            if present != wanted:
+                need.append(('indirect', wanted))
+        if not need:
+            return
+        if self.config.protocol == '2.0' and self._read(dxl_id, 'torque_enable'):
+            self.log.warning('%s: servo %d: torque off to write its settings',
+                             self.config.port, dxl_id)
+            self._write(dxl_id, 'torque_enable', 0)
+        for name, value in need:
+            if name != 'indirect':
+                self._write(dxl_id, name, value)
+                continue
+            data = [b for address in value for b in (address & 0xFF, address >> 8)]
+            result, error = self._sdk(self._handler.writeTxRx, self._port, dxl_id,
+                                      self.table['indirect_address_1'].address, len(data), data)
+            self._check(dxl_id, 'write indirect addresses', result, error)
+
+    def _to_state(self, dxl_id: int, counts: dict[str, int], error_bits: int) -> ServoState:
+        t, sign = self.table, self._sign[dxl_id]
+        position = sign * (counts['present_position'] * t['present_position'].unit
+                           - self._zero[dxl_id])
+        return ServoState(
+            servo_id=dxl_id, position_rad=position,
+            velocity_rad_s=sign * counts['present_velocity'] * t['present_velocity'].unit,
+            load_fraction=sign * counts['present_load'] * t['present_load'].unit,
+            voltage_v=counts['present_voltage'] * t['present_voltage'].unit,
+            temperature_c=counts['present_temperature'] * t['present_temperature'].unit,
+            hardware_error=error_bits, errors=t.hardware_error_words(error_bits),
+            torque_enabled=counts['torque_enable'] == 1 and counts.get('torque_limit', 1) > 0,
+            moving=counts['moving'] != 0)
+
+    def _decode_p1(self, dxl_id: int, data: bytes, error: int, start: int) -> ServoState:
+        counts = {}
+        for name in self.table.state_registers:
+            reg = self.table[name]
+            offset = reg.address - start
+            counts[name] = reg.to_count(int.from_bytes(data[offset:offset + reg.size], 'little'))
+        return self._to_state(dxl_id, counts, error & sum(self.table.hardware_errors))
+
+    def _decode_p2(self, dxl_id: int) -> ServoState:
+        counts = {}
+        start, _ = self._block
+        for name, slot, size in ct.indirect_layout(self.table):
+            address = start + slot - 1
+            if not self._reader.isAvailable(dxl_id, address, size):
+                raise CommunicationError(f'{self.config.port}: servo {dxl_id}: no data in '
+                                         'the sync read reply')
+            raw = self._reader.getData(dxl_id, address, size)
+            counts[name] = self.table[name].to_count(raw)
+        return self._to_state(dxl_id, counts, counts['hardware_error_status'])
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
