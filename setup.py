@@ -26,6 +26,7 @@ setup(
             'scan_model = scan_ros.cli.scan_model:main',
             'model_node = scan_ros.nodes.model_node:main',
             'model_demo = scan_ros.cli.model_demo:main',
+            'servo_node = scan_ros.nodes.servo_node:main',
         ],
     },
 )

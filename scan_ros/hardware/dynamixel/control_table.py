@@ -85,7 +85,7 @@ class ControlTable:
     fault_mask: int                     # hardware bits that shut the servo down (overload...)
     state_registers: tuple[str, ...]    # what the bus reads every cycle
     goal_register: str = 'goal_position'
-    indirect: tuple[tuple[int, int], ...] = field(default=())  # (address slot, data slot) ranges
+    indirect: tuple[tuple[int, int, int], ...] = field(default=())  # (address, data, slots)
 
     def __getitem__(self, name: str) -> Register:
         try:
@@ -299,7 +299,7 @@ PROTOCOL2 = ControlTable(
     state_registers=('torque_enable', 'hardware_error_status', 'moving', 'present_load',
                      'present_velocity', 'present_position', 'present_voltage',
                      'present_temperature'),
-    indirect=tuple((a, d) for a, d, _ in _P2_INDIRECT),
+    indirect=_P2_INDIRECT,
 )
 
 TABLES = {'1.0': PROTOCOL1, '2.0': PROTOCOL2}

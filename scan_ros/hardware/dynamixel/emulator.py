@@ -69,8 +69,8 @@ class _Servo:
 
     def resolve(self, address: int) -> int:
         """P2 indirect data -> the address it points at; other addresses unchanged."""
-        for addr_base, data_base in self.table.indirect:
-            if data_base <= address < data_base + 28:
+        for addr_base, data_base, slots in self.table.indirect:
+            if data_base <= address < data_base + slots:
                 slot = addr_base + 2 * (address - data_base)
                 return self.memory[slot] | (self.memory[slot + 1] << 8)
         return address

@@ -1,0 +1,605 @@
+"""The servo node's cycle without ROS: commands, tension control, safety, reconnects.
+
+One :class:`ServoLoop` owns a :class:`ServoBus`. Its :meth:`~ServoLoop.cycle` runs on the
+node's bus thread: read every servo, apply the safety rules, write the goals. Commands,
+tension samples and service requests arrive from other threads through thread-safe methods.
+
+Safety rules (each one is a test in test/test_servo_safety.py):
+
+* goals are clamped to ``[position_min_rad, position_max_rad]``;
+* a tension above ``tension_limit_n`` drops that cable's goal and setpoint and backs the
+  servo off to ``safe_position_rad``; it takes new commands again once it is there and the
+  tension is below the limit;
+* without a tension sample for ``tension_timeout_s`` a cable is never pulled further: its
+  goal is held where the servo was when the tension went stale (releasing stays allowed);
+  reported at ERROR if the cable was loaded, WARN otherwise;
+* a servo reporting overload or overheating (P2 also electrical shock or encoder error) is
+  latched as faulted: no goals, commands refused, until ``clear_error`` recovers it;
+* a lost port (or ``max_consecutive_errors`` failed cycles) drops every goal and setpoint;
+  the loop reconnects with exponential back-off and, once the servos answer, holds them at
+  the positions it has just read.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from scan_ros import names
+from scan_ros.config import ConfigError, setting
+from scan_ros.hardware.dynamixel import control_table as ct
+from scan_ros.hardware.dynamixel.config import DynamixelConfig
+from scan_ros.hardware.interfaces import DeviceError, PortLostError, ServoBus, ServoState
+
+# Hardware-error words (as ServoState.errors spells them) that shut a servo down.
+FAULT_WORDS = frozenset(
+    [*ct.PROTOCOL1.hardware_error_words(ct.PROTOCOL1.fault_mask),
+     *ct.PROTOCOL2.hardware_error_words(ct.PROTOCOL2.fault_mask)])
+
+HOLD, POSITION, TENSION, RELEASE = 'hold', 'position', 'tension', 'release'
+OK, WARN, ERROR = 'OK', 'WARN', 'ERROR'
+
+
+@dataclass
+class ServoLoopConfig:
+    """What servo_node does with the bus (every field is a servo_node parameter)."""
+
+    cable_names: list = setting(list(names.CABLE_NAMES), 'cable pulled by each servo, in the '
+                                'order of servo_ids', read_only=True)
+    rate_hz: float = setting(200.0, 'bus cycles per second (one goal write + one state read)',
+                             low=1.0, high=1000.0)
+    spool_radius_m: float = setting(0.01, 'radius of the spool the cable winds on [m]: cable '
+                                    'displacement = radius x shaft angle', low=0.001, high=0.1)
+    position_min_rad: float = setting(-0.5, 'software limit: lowest goal shaft angle [rad]',
+                                      low=-3.1, high=3.1)
+    position_max_rad: float = setting(1.5, 'software limit: highest goal shaft angle [rad]',
+                                      low=-3.1, high=3.1)
+    safe_position_rad: float = setting(0.0, 'shaft angle the servos back off to on release or '
+                                       'over-tension (cable slack) [rad]', low=-3.1, high=3.1)
+    position_tolerance_rad: float = setting(0.02, 'a servo this close to the safe position has '
+                                            'arrived there [rad]', low=0.001, high=0.5)
+    tension_limit_n: float = setting(10.0, 'tension ceiling [N]: above it the servo stops '
+                                     'pulling and backs off to the safe position',
+                                     low=0.1, high=50.0)
+    tension_timeout_s: float = setting(0.25, 'a tension older than this is unknown: the cable is '
+                                       'held, never pulled further [s]', low=0.01, high=10.0)
+    loaded_tension_n: float = setting(0.2, 'a cable whose last tension was above this counts as '
+                                      'loaded (stale tension is then an ERROR) [N]',
+                                      low=0.0, high=10.0)
+    require_tension: bool = setting(True, 'refuse to pull a cable without a fresh tension; '
+                                    'false only to commission servos with no load cells')
+    torque_on_start: bool = setting(False, 'enable torque (holding the present position) once '
+                                    'the bus is connected', read_only=True)
+    stall_torque_nm: float = setting(ct.STALL_TORQUE_NM, 'torque at load fraction 1, for the '
+                                     'effort of servo/joint_states [N m]', low=0.1, high=20.0)
+    temperature_warn_c: float = setting(65.0, 'WARN above this servo temperature [degC]',
+                                        low=20.0, high=100.0)
+    max_consecutive_errors: int = setting(5, 'failed cycles in a row that count as a lost bus',
+                                          low=1, high=1000)
+    reconnect_min_s: float = setting(0.1, 'first reconnect attempt after this [s]',
+                                     low=0.01, high=10.0)
+    reconnect_max_s: float = setting(2.0, 'reconnect back-off doubles up to this [s]',
+                                     low=0.05, high=60.0)
+    diagnostics_period_s: float = setting(1.0, 'period of /diagnostics [s]', low=0.1, high=10.0,
+                                          read_only=True)
+
+    def check(self) -> None:
+        if self.position_min_rad >= self.position_max_rad:
+            raise ConfigError(f'position_min_rad ({self.position_min_rad}) must be below '
+                              f'position_max_rad ({self.position_max_rad})')
+        if not self.position_min_rad <= self.safe_position_rad <= self.position_max_rad:
+            raise ConfigError(f'safe_position_rad ({self.safe_position_rad}) must lie within '
+                              'the position limits')
+        if self.reconnect_min_s > self.reconnect_max_s:
+            raise ConfigError('reconnect_min_s must not exceed reconnect_max_s')
+
+
+@dataclass
+class ServoNodeConfig(ServoLoopConfig, DynamixelConfig):
+    """All parameters of servo_node: the bus, then what the node does with it."""
+
+    backend: str = setting('dynamixel', 'servo bus: dynamixel (real servos, or the emulator on '
+                           'a pty) or sim (the simulated rig, in-process)',
+                           choices=('dynamixel', 'sim'), read_only=True)
+
+    def check(self) -> None:
+        DynamixelConfig.check(self)
+        ServoLoopConfig.check(self)
+        if len(self.cable_names) != len(self.servo_ids):
+            raise ConfigError(f'cable_names: needs {len(self.servo_ids)} entries (one per '
+                              f'servo), got {len(self.cable_names)}')
+
+
+@dataclass(eq=False)
+class Channel:
+    """One servo and the cable it pulls."""
+
+    name: str
+    cable: str
+    servo_id: int
+    mode: str = HOLD
+    goal_rad: float = 0.0
+    command_rad: float = 0.0
+    setpoint_n: float | None = None
+    controller: object | None = None
+    controller_fresh: bool = False      # reset() called since the tension came back
+    fault: list[str] = field(default_factory=list)
+    tripped: bool = False
+    hold_limit_rad: float | None = None
+    tension_n: float | None = None
+    tension_at: float | None = None
+    state: ServoState | None = None
+    clamped: int = 0
+
+
+@dataclass
+class Sample:
+    """What one cycle measured, for publishing."""
+
+    names: list[str]
+    cables: list[str]
+    position_rad: list[float]
+    velocity_rad_s: list[float]
+    effort_nm: list[float]
+    cable_m: list[float]
+    cable_m_s: list[float]
+
+
+@dataclass
+class _Request:
+    action: str
+    arg: object
+    done: threading.Event = field(default_factory=threading.Event)
+    result: tuple[bool, str] = (False, 'not processed')
+
+
+class ServoLoop:
+    """Commands in, goals out, safety in between (see the module docstring)."""
+
+    def __init__(self, bus: ServoBus, config: ServoNodeConfig | ServoLoopConfig,
+                 servo_names: list[str], cable_names: list[str],
+                 controller_factory: Callable[[], object] | None = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 log: logging.Logger | None = None) -> None:
+        self.bus, self.config, self.clock = bus, config, clock
+        self.log = log or logging.getLogger(__name__)
+        self.controller_factory = controller_factory
+        self.channels = [Channel(n, c, i) for n, c, i
+                         in zip(servo_names, cable_names, bus.servo_ids, strict=True)]
+        self._by_name = {c.name: c for c in self.channels}
+        self._by_cable = {c.cable: c for c in self.channels}
+        self._lock = threading.Lock()
+        self._requests: queue.SimpleQueue[_Request] = queue.SimpleQueue()
+        self.connected = False
+        self.ever_connected = False
+        self.last_error = ''
+        self.comm_errors = 0
+        self.reconnects = 0
+        self.cycles = 0
+        self.loop_hz = 0.0
+        self._consecutive = 0
+        self._backoff = config.reconnect_min_s
+        self._next_attempt = 0.0
+        self._last_cycle: float | None = None
+        self.running = False      # set by whoever calls cycle() repeatedly
+
+    # -- inputs (any thread) -------------------------------------------------------------------
+
+    def tension_measured(self, tensions_n: dict[str, float], now: float | None = None) -> None:
+        now = self.clock() if now is None else now
+        with self._lock:
+            for cable, value in tensions_n.items():
+                ch = self._by_cable.get(cable)
+                if ch is not None and math.isfinite(value):
+                    ch.tension_n, ch.tension_at = value, now
+
+    def command_positions(self, goals_rad: dict[str, float]) -> list[str]:
+        """Shaft-angle goals by servo name; returns why any of them was refused."""
+        return self._command({self._by_name.get(k, k): v for k, v in goals_rad.items()},
+                             POSITION, 1.0, 'rad')
+
+    def command_cables(self, goals_m: dict[str, float]) -> list[str]:
+        """Cable-displacement goals by cable name [m]."""
+        return self._command({self._by_cable.get(k, k): v for k, v in goals_m.items()},
+                             POSITION, 1.0 / self.config.spool_radius_m, 'm')
+
+    def command_tensions(self, setpoints_n: dict[str, float]) -> list[str]:
+        """Tension setpoints by cable name [N]; the controller then moves the servo."""
+        refused = []
+        with self._lock:
+            for ch, value in ((self._by_cable.get(k, k), v) for k, v in setpoints_n.items()):
+                problem = self._refusal(ch, value)
+                if problem is None and not 0.0 <= value < self.config.tension_limit_n:
+                    problem = (f'setpoint {value:g} N is outside 0 .. '
+                               f'{self.config.tension_limit_n:g} N')
+                if problem is None and self.controller_factory is None:
+                    problem = 'no tension controller available'
+                if problem:
+                    refused.append(f'{getattr(ch, "cable", ch)}: {problem}')
+                    continue
+                if ch.controller is None:
+                    ch.controller = self.controller_factory()
+                if ch.mode != TENSION:
+                    ch.controller_fresh = False
+                ch.mode, ch.setpoint_n = TENSION, value
+        return refused
+
+    def request(self, action: str, arg: object = None, timeout_s: float = 3.0
+                ) -> tuple[bool, str]:
+        """Run a service action on the bus thread: enable_torque (arg bool), stop, release,
+        clear_error. Returns (success, message)."""
+        if not self.running:
+            return False, 'servo loop is not running'
+        req = _Request(action, arg)
+        self._requests.put(req)
+        if not req.done.wait(timeout_s):
+            return False, f'{action}: no answer from the bus thread within {timeout_s:g} s'
+        return req.result
+
+    # -- the cycle (bus thread) -------------------------------------------------------------------
+
+    def connect(self) -> bool:
+        """Open the bus, read every servo, hold them where they are."""
+        now = self.clock()
+        try:
+            self.bus.open()
+            states = self.bus.read_states()
+        except DeviceError as exc:
+            self.bus.close()
+            self._schedule_retry(now, str(exc))
+            return False
+        with self._lock:
+            for ch in self.channels:
+                self._reset_channel(ch, states[ch.servo_id])
+        self.connected, self._consecutive = True, 0
+        self._backoff = self.config.reconnect_min_s
+        if self.ever_connected:
+            self.reconnects += 1
+            self.log.warning('servo bus reconnected; holding the servos where they are')
+        self.ever_connected = True
+        self.last_error = ''
+        if self.config.torque_on_start and self.reconnects == 0:
+            ok, message = self._enable_torque(True, states)
+            if not ok:
+                self.log.error(message)
+        return True
+
+    def cycle(self) -> Sample | None:
+        """One bus cycle; None while disconnected or when the read failed."""
+        now = self.clock()
+        if self._last_cycle is not None and now > self._last_cycle:
+            hz = 1.0 / (now - self._last_cycle)
+            self.loop_hz = hz if self.loop_hz == 0.0 else 0.9 * self.loop_hz + 0.1 * hz
+        dt = 0.0 if self._last_cycle is None else now - self._last_cycle
+        self._last_cycle = now
+        if not self.connected:
+            self._fail_requests(f'servo bus disconnected: {self.last_error}')
+            if now >= self._next_attempt:
+                self.connect()
+            return None
+        try:
+            states = self.bus.read_states()
+            self._serve_requests(states)
+            with self._lock:
+                goals = {ch.servo_id: goal for ch in self.channels
+                         if (goal := self._update(ch, states[ch.servo_id], now, dt)) is not None}
+            self.bus.write_goal_positions(goals)
+        except PortLostError as exc:
+            self._lost(now, str(exc))
+            return None
+        except DeviceError as exc:
+            self.comm_errors += 1
+            self._consecutive += 1
+            self.last_error = str(exc)
+            if self._consecutive >= self.config.max_consecutive_errors:
+                self._lost(now, f'{self._consecutive} failed cycles in a row: {exc}')
+            return None
+        self._consecutive = 0
+        self.cycles += 1
+        return self._sample(states)
+
+    def safe_stop(self) -> str | None:
+        """Torque off on every servo, straight on the bus; close it. Returns a problem."""
+        problem = None
+        try:
+            if getattr(self.bus, 'is_open', True):
+                self.bus.set_torque(False)
+        except DeviceError as exc:
+            problem = f'torque off failed: {exc}'
+        finally:
+            self.bus.close()
+            self.connected = False
+        return problem
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _command(self, goals: dict, mode: str, scale: float, unit: str) -> list[str]:
+        refused = []
+        cfg = self.config
+        with self._lock:
+            for ch, value in goals.items():
+                label = getattr(ch, 'name', ch)
+                problem = self._refusal(ch, value)
+                if problem:
+                    refused.append(f'{label}: {problem}')
+                    continue
+                goal = value * scale
+                clamped = min(cfg.position_max_rad, max(cfg.position_min_rad, goal))
+                if clamped != goal:
+                    ch.clamped += 1
+                    refused.append(f'{label}: goal {value:g} {unit} clamped to the limit '
+                                   f'{clamped / scale:g} {unit}')
+                ch.mode, ch.command_rad, ch.setpoint_n = mode, clamped, None
+        return refused
+
+    def _refusal(self, ch, value: float) -> str | None:
+        if not isinstance(ch, Channel):
+            return f'unknown name (known: {", ".join(c.name for c in self.channels)}, ' \
+                   f'{", ".join(c.cable for c in self.channels)})'
+        if not math.isfinite(value):
+            return f'{value} is not a number'
+        if not self.connected:
+            return f'bus disconnected ({self.last_error})'
+        if ch.fault:
+            return f'servo fault ({", ".join(ch.fault)}): call servo/clear_error'
+        if ch.tripped:
+            return 'over the tension limit, backing off'
+        if not self._torque_on(ch):
+            return 'torque is off (call servo/enable_torque first)'
+        return None
+
+    @staticmethod
+    def _torque_on(ch: Channel) -> bool:
+        return ch.state is not None and ch.state.torque_enabled
+
+    def _fresh(self, ch: Channel, now: float) -> bool:
+        return ch.tension_at is not None and now - ch.tension_at <= self.config.tension_timeout_s
+
+    def loaded(self, ch: Channel) -> bool:
+        """Loaded: last tension above loaded_tension_n, or never measured and pulled in."""
+        if ch.tension_n is None:
+            return ch.state is not None and \
+                ch.state.position_rad > self.config.safe_position_rad + \
+                self.config.position_tolerance_rad
+        return ch.tension_n > self.config.loaded_tension_n
+
+    def _reset_channel(self, ch: Channel, state: ServoState) -> None:
+        ch.state = state
+        ch.mode, ch.setpoint_n, ch.hold_limit_rad = HOLD, None, None
+        ch.goal_rad = ch.command_rad = state.position_rad
+        ch.controller_fresh = False
+
+    def _update(self, ch: Channel, st: ServoState, now: float, dt: float) -> float | None:
+        """The goal to write for one servo this cycle (None: write nothing)."""
+        cfg = self.config
+        ch.state = st
+        pos = st.position_rad
+        faults = [w for w in st.errors if w in FAULT_WORDS]
+        if faults and not ch.fault:
+            ch.fault = faults
+            self.log.error('%s (id %d): %s; commands refused until servo/clear_error',
+                           ch.name, ch.servo_id, ', '.join(faults))
+        if ch.fault or not st.torque_enabled:
+            if ch.mode != HOLD:
+                ch.mode, ch.setpoint_n = HOLD, None
+            ch.goal_rad = pos
+            return None
+        fresh = self._fresh(ch, now)
+        if fresh and ch.tension_n > cfg.tension_limit_n and not ch.tripped:
+            ch.tripped = True
+            ch.mode, ch.setpoint_n = RELEASE, None
+            self.log.error('%s: tension %.2f N over the %.2f N limit; backing off to %.3f rad',
+                           ch.cable, ch.tension_n, cfg.tension_limit_n, cfg.safe_position_rad)
+        if ch.tripped and fresh and ch.tension_n <= cfg.tension_limit_n and \
+                abs(pos - cfg.safe_position_rad) <= cfg.position_tolerance_rad:
+            ch.tripped = False
+            ch.mode, ch.goal_rad = HOLD, cfg.safe_position_rad
+            self.log.warning('%s: back at the safe position under the limit; commands accepted',
+                             ch.cable)
+        target = ch.goal_rad
+        if ch.mode == POSITION:
+            target = ch.command_rad
+        elif ch.mode == RELEASE:
+            target = cfg.safe_position_rad
+        elif ch.mode == TENSION and fresh:
+            radius = cfg.spool_radius_m
+            if not ch.controller_fresh:
+                ch.controller.reset(pos * radius)
+                ch.controller_fresh = True
+            target = ch.controller.update(ch.setpoint_n, ch.tension_n, pos * radius, dt) / radius
+        elif ch.mode == TENSION:
+            ch.controller_fresh = False       # hold until the tension is back, then restart
+        if cfg.require_tension and not fresh:
+            if ch.hold_limit_rad is None:
+                ch.hold_limit_rad = pos
+                level = 'loaded' if self.loaded(ch) else 'unloaded'
+                self.log.warning('%s: no fresh tension (%s cable): holding, not pulling',
+                                 ch.cable, level)
+            target = min(target, ch.hold_limit_rad)
+        else:
+            ch.hold_limit_rad = None
+        ch.goal_rad = min(cfg.position_max_rad, max(cfg.position_min_rad, target))
+        return ch.goal_rad
+
+    def _sample(self, states: dict[int, ServoState]) -> Sample:
+        r, torque = self.config.spool_radius_m, self.config.stall_torque_nm
+        sts = [states[ch.servo_id] for ch in self.channels]
+        return Sample(names=[c.name for c in self.channels],
+                      cables=[c.cable for c in self.channels],
+                      position_rad=[s.position_rad for s in sts],
+                      velocity_rad_s=[s.velocity_rad_s for s in sts],
+                      effort_nm=[s.load_fraction * torque for s in sts],
+                      cable_m=[s.position_rad * r for s in sts],
+                      cable_m_s=[s.velocity_rad_s * r for s in sts])
+
+    def _lost(self, now: float, message: str) -> None:
+        self.connected = False
+        self.bus.close()
+        with self._lock:
+            for ch in self.channels:
+                ch.mode, ch.setpoint_n, ch.hold_limit_rad = HOLD, None, None
+        self.log.error('servo bus lost: %s; goals dropped, reconnecting', message)
+        self._backoff = self.config.reconnect_min_s
+        self._schedule_retry(now, message)
+
+    def _schedule_retry(self, now: float, message: str) -> None:
+        self.last_error = message
+        self._next_attempt = now + self._backoff
+        self._backoff = min(self._backoff * 2.0, self.config.reconnect_max_s)
+
+    def _fail_requests(self, message: str) -> None:
+        while True:
+            try:
+                req = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            req.result = (False, message)
+            req.done.set()
+
+    def _serve_requests(self, states: dict[int, ServoState]) -> None:
+        while True:
+            try:
+                req = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            with self._lock:
+                for ch in self.channels:
+                    ch.state = states[ch.servo_id]
+            try:
+                req.result = self._serve(req, states)
+            except PortLostError:
+                req.result = (False, 'servo bus lost during the request')
+                req.done.set()
+                raise
+            except DeviceError as exc:
+                req.result = (False, str(exc))
+            req.done.set()
+
+    def _serve(self, req: _Request, states: dict[int, ServoState]) -> tuple[bool, str]:
+        if req.action == 'enable_torque':
+            return self._enable_torque(bool(req.arg), states)
+        if req.action == 'stop':
+            with self._lock:
+                for ch in self.channels:
+                    ch.mode, ch.setpoint_n = HOLD, None
+                    ch.goal_rad = ch.state.position_rad
+            return True, 'holding the present positions; goals and setpoints dropped'
+        if req.action == 'release':
+            with self._lock:
+                movable = [ch for ch in self.channels if not ch.fault]
+                for ch in movable:
+                    ch.mode, ch.setpoint_n = RELEASE, None
+            skipped = [ch.name for ch in self.channels if ch.fault]
+            return True, ('backing off to the safe position'
+                          + (f' (faulted, not moved: {", ".join(skipped)})' if skipped else ''))
+        if req.action == 'clear_error':
+            return self._clear_errors()
+        return False, f'unknown action {req.action!r}'
+
+    def _enable_torque(self, enable: bool, states: dict[int, ServoState]) -> tuple[bool, str]:
+        if not enable:
+            self.bus.set_torque(False)
+            with self._lock:
+                for ch in self.channels:
+                    ch.mode, ch.setpoint_n = HOLD, None
+                    ch.goal_rad = states[ch.servo_id].position_rad
+                    states[ch.servo_id].torque_enabled = False
+            return True, 'torque off'
+        faulted = [f'{ch.name} ({", ".join(ch.fault)})' for ch in self.channels if ch.fault]
+        if faulted:
+            return False, f'faulted, call servo/clear_error first: {"; ".join(faulted)}'
+        with self._lock:
+            goals = {}
+            for ch in self.channels:
+                ch.mode, ch.setpoint_n, ch.hold_limit_rad = HOLD, None, None
+                ch.goal_rad = min(self.config.position_max_rad,
+                                  max(self.config.position_min_rad,
+                                      states[ch.servo_id].position_rad))
+                goals[ch.servo_id] = states[ch.servo_id].position_rad
+        self.bus.write_goal_positions(goals)   # hold where they are, then enable
+        self.bus.set_torque(True)
+        for st in states.values():
+            st.torque_enabled = True
+        return True, 'torque on, holding the present positions'
+
+    def _clear_errors(self) -> tuple[bool, str]:
+        faulted = [ch for ch in self.channels if ch.fault]
+        if not faulted:
+            return True, 'no servo fault to clear'
+        for ch in faulted:
+            self.bus.clear_error(ch.servo_id)
+        states = self.bus.read_states()
+        still = []
+        with self._lock:
+            for ch in faulted:
+                st = states[ch.servo_id]
+                faults = [w for w in st.errors if w in FAULT_WORDS]
+                if faults:
+                    ch.fault = faults
+                    still.append(f'{ch.name}: {", ".join(faults)}')
+                else:
+                    ch.fault = []
+                    self._reset_channel(ch, st)
+        if still:
+            return False, f'still faulted: {"; ".join(still)}'
+        return True, f'cleared {", ".join(ch.name for ch in faulted)}; holding'
+
+    # -- diagnostics -----------------------------------------------------------------------------
+
+    def servo_report(self, ch: Channel, now: float | None = None
+                     ) -> tuple[str, str, dict[str, object]]:
+        """(level, message, values) for one servo."""
+        now = self.clock() if now is None else now
+        cfg, st = self.config, ch.state
+        fresh = self._fresh(ch, now)
+        values: dict[str, object] = {'servo_id': ch.servo_id, 'cable': ch.cable,
+                                     'mode': ch.mode, 'goal_rad': f'{ch.goal_rad:.4f}'}
+        if st is not None:
+            values.update(position_rad=f'{st.position_rad:.4f}',
+                          velocity_rad_s=f'{st.velocity_rad_s:.3f}',
+                          load_fraction=f'{st.load_fraction:.3f}',
+                          temperature_c=f'{st.temperature_c:.0f}',
+                          voltage_v=f'{st.voltage_v:.1f}',
+                          torque='on' if st.torque_enabled else 'off',
+                          hardware_errors=', '.join(st.errors) or 'none')
+        values['tension_n'] = 'unknown' if ch.tension_n is None else f'{ch.tension_n:.3f}'
+        if ch.tension_at is not None:
+            values['tension_age_s'] = f'{now - ch.tension_at:.3f}'
+        if ch.setpoint_n is not None:
+            values['setpoint_n'] = f'{ch.setpoint_n:.3f}'
+        values['goals_clamped'] = ch.clamped
+        if not self.connected:
+            return ERROR, f'bus disconnected: {self.last_error}', values
+        if ch.fault:
+            return ERROR, f'fault: {", ".join(ch.fault)} (commands refused; clear_error)', values
+        if ch.tripped:
+            return ERROR, (f'tension over the {cfg.tension_limit_n:g} N limit: backing off '
+                           'to the safe position'), values
+        if cfg.require_tension and not fresh:
+            if self.loaded(ch):
+                return ERROR, 'no fresh tension on a loaded cable: holding', values
+            return WARN, 'no fresh tension: pulling blocked', values
+        if st is not None and st.errors:
+            return WARN, ', '.join(st.errors), values
+        if st is not None and st.temperature_c >= cfg.temperature_warn_c:
+            return WARN, f'hot: {st.temperature_c:.0f} degC', values
+        return OK, f'{ch.mode}, torque {values.get("torque", "?")}', values
+
+    def bus_report(self) -> tuple[str, str, dict[str, object]]:
+        values: dict[str, object] = {'connected': self.connected,
+                                     'loop_hz': f'{self.loop_hz:.1f}',
+                                     'cycles': self.cycles, 'comm_errors': self.comm_errors,
+                                     'reconnects': self.reconnects}
+        if self.last_error:
+            values['last_error'] = self.last_error
+        warnings = list(getattr(self.bus, 'warnings', []))
+        if not self.connected:
+            return ERROR, f'disconnected, retrying: {self.last_error}', values
+        if warnings:
+            return WARN, warnings[0], values
+        return OK, f'connected, {self.loop_hz:.0f} Hz', values
