@@ -27,7 +27,7 @@ from scan_ros import names
 from scan_ros.config import ConfigError, check_value, field_info
 from scan_ros.control.servo_loop import ERROR, OK, WARN, Sample, ServoLoop, ServoNodeConfig
 from scan_ros.hardware.dynamixel.config import DynamixelConfig
-from scan_ros.hardware.interfaces import DeviceError, ServoBus
+from scan_ros.hardware.interfaces import ServoBus
 from scan_ros.nodes import diagnostics
 from scan_ros.nodes.parameters import declare_config, validate_changes
 
