@@ -51,7 +51,7 @@ def test_dynamixel_bus_never_uses_group_bulk_read_on_protocol_1(emulator, monkey
         raise AssertionError('GroupBulkRead used on Protocol 1.0')
     monkeypatch.setattr(dynamixel_sdk.GroupBulkRead, 'txRxPacket', forbidden)
     monkeypatch.setattr(dynamixel_sdk.GroupBulkRead, 'txPacket', forbidden)
-    bus = DynamixelBus(DynamixelConfig(port=emulator.path, protocol='1.0'))
+    bus = DynamixelBus(DynamixelConfig(port=emulator.path, protocol=1.0))
     bus.open()
     try:
         states = bus.read_states()

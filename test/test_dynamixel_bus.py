@@ -27,7 +27,7 @@ def one_line(exc: pytest.ExceptionInfo) -> str:
 
 
 def make(emu: DynamixelEmulator, **kwargs) -> DynamixelBus:
-    kwargs.setdefault('protocol', emu.protocol)
+    kwargs.setdefault('protocol', float(emu.protocol))
     return DynamixelBus(DynamixelConfig(port=emu.path, **kwargs))
 
 
@@ -131,7 +131,7 @@ def test_open_errors_are_one_line_and_typed():
             DynamixelBus(DynamixelConfig(port=emu.path)).open()
         assert 'servo 2 does not answer' in one_line(exc)
         with pytest.raises(CommunicationError) as exc:        # wrong protocol
-            make(emu, protocol='2.0', servo_ids=[1], servo_names=['a'],
+            make(emu, protocol=2.0, servo_ids=[1], servo_names=['a'],
                  zero_offsets_rad=[0.0], directions=[1]).open()
         assert 'protocol 2.0' in one_line(exc)
         emu.write(1, 'model_number', 12)

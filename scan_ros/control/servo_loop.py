@@ -180,6 +180,7 @@ class ServoLoop:
         self.last_error = ''
         self.comm_errors = 0
         self.reconnects = 0
+        self.connect_attempts = 0
         self.cycles = 0
         self.loop_hz = 0.0
         self._consecutive = 0
@@ -246,6 +247,7 @@ class ServoLoop:
     def connect(self) -> bool:
         """Open the bus, read every servo, hold them where they are."""
         now = self.clock()
+        self.connect_attempts += 1
         try:
             self.bus.open()
             states = self.bus.read_states()
@@ -498,7 +500,7 @@ class ServoLoop:
             return True, ('backing off to the safe position'
                           + (f' (faulted, not moved: {", ".join(skipped)})' if skipped else ''))
         if req.action == 'clear_error':
-            return self._clear_errors()
+            return self._clear_errors(states)
         return False, f'unknown action {req.action!r}'
 
     def _enable_torque(self, enable: bool, states: dict[int, ServoState]) -> tuple[bool, str]:
@@ -527,13 +529,13 @@ class ServoLoop:
             st.torque_enabled = True
         return True, 'torque on, holding the present positions'
 
-    def _clear_errors(self) -> tuple[bool, str]:
+    def _clear_errors(self, states: dict[int, ServoState]) -> tuple[bool, str]:
         faulted = [ch for ch in self.channels if ch.fault]
         if not faulted:
             return True, 'no servo fault to clear'
         for ch in faulted:
             self.bus.clear_error(ch.servo_id)
-        states = self.bus.read_states()
+        states.update(self.bus.read_states())   # the rest of this cycle uses these
         still = []
         with self._lock:
             for ch in faulted:

@@ -142,7 +142,7 @@ class DynamixelBus(ServoBus):
             goal = self.table[self.table.goal_register]
             self._sync_write = GroupSyncWrite(port, self._handler, goal.address, goal.size)
             start, length = self._block
-            if cfg.protocol == '1.0':
+            if self.table.protocol == '1.0':
                 self._reader = Protocol1BulkRead(port, self._handler,
                                                  [(i, start, length) for i in cfg.servo_ids])
             else:
@@ -186,7 +186,7 @@ class DynamixelBus(ServoBus):
     def read_states(self) -> dict[int, ServoState]:
         self._need_open()
         start, _ = self._block
-        if self.config.protocol == '1.0':
+        if self.table.protocol == '1.0':
             replies = self._sdk(self._reader.txrx)
             return {i: self._decode_p1(i, data, error, start) for i, (data, error)
                     in replies.items()}
@@ -199,7 +199,7 @@ class DynamixelBus(ServoBus):
 
     def clear_error(self, servo_id: int) -> None:
         """P1: write Torque Limit back to Max Torque; P2: REBOOT, then map the state again."""
-        if self.config.protocol == '1.0':
+        if self.table.protocol == '1.0':
             self._write(servo_id, 'torque_limit', self._read(servo_id, 'max_torque'))
             return
         result, error = self._sdk(self._handler.reboot, self._need_open(), servo_id)
@@ -233,7 +233,7 @@ class DynamixelBus(ServoBus):
             raise CommunicationError(f'{self.config.port}: servo {dxl_id} {what}: '
                                      f'{self._handler.getTxRxResult(result)}')
         words = self.table.status_error_words(error)
-        if self.config.protocol == '2.0':
+        if self.table.protocol == '2.0':
             words = [w for w in words if not w.startswith('alert')]
         else:
             words = [w for w in words if w not in self.table.hardware_errors.values()]
@@ -261,12 +261,12 @@ class DynamixelBus(ServoBus):
             self._port.is_using = False
             raise CommunicationError(
                 f'{self.config.port}: servo {dxl_id} does not answer at {self.config.baud_rate}'
-                f' bit/s on protocol {self.config.protocol} '
+                f' bit/s on protocol {self.table.protocol} '
                 f'({self._handler.getTxRxResult(result)})')
         if model != self.table.model_number:
             raise DeviceError(f'{self.config.port}: servo {dxl_id} is model {model}, expected '
                               f'{self.table.model_number} (MX-28 on protocol '
-                              f'{self.config.protocol})')
+                              f'{self.table.protocol})')
 
     def _configure(self, dxl_id: int) -> None:
         """Return delay and (P2) the indirect map; written only where they differ, since
@@ -275,7 +275,7 @@ class DynamixelBus(ServoBus):
         need = []
         if self._read(dxl_id, 'return_delay_time') != delay:
             need.append(('return_delay_time', delay))
-        if self.config.protocol == '2.0':
+        if self.table.protocol == '2.0':
             wanted = [reg_address + k
                       for name, _, size in ct.indirect_layout(self.table)
                       for reg_address in [self.table[name].address] for k in range(size)]
@@ -288,7 +288,7 @@ class DynamixelBus(ServoBus):
                 need.append(('indirect', wanted))
         if not need:
             return
-        if self.config.protocol == '2.0' and self._read(dxl_id, 'torque_enable'):
+        if self.table.protocol == '2.0' and self._read(dxl_id, 'torque_enable'):
             self.log.warning('%s: servo %d: torque off to write its settings',
                              self.config.port, dxl_id)
             self._write(dxl_id, 'torque_enable', 0)

@@ -21,8 +21,8 @@ class DynamixelConfig:
                         read_only=True)
     baud_rate: int = setting(1000000, 'bus baud rate [bit/s]; must match the servos',
                              low=9600, high=4000000, read_only=True)
-    protocol: str = setting('1.0', 'Dynamixel protocol: 1.0 (stock MX-28 firmware) or 2.0 '
-                            '(MX-28(2.0) firmware)', choices=('1.0', '2.0'), read_only=True)
+    protocol: float = setting(1.0, 'Dynamixel protocol: 1.0 (stock MX-28 firmware) or 2.0 '
+                              '(MX-28(2.0) firmware)', low=1.0, high=2.0, read_only=True)
     servo_ids: list = setting([1, 2], 'servo ids, in cable order (cable_a, cable_b)',
                               low=0, high=252, read_only=True)
     servo_names: list = setting(['servo_a', 'servo_b'], 'joint names of the servos, in the '
@@ -52,5 +52,7 @@ class DynamixelConfig:
         if self.baud_rate not in SDK_BAUD_RATES:
             raise ConfigError(f'baud_rate: {self.baud_rate} is not a rate dynamixel_sdk '
                               f'supports ({", ".join(str(b) for b in SDK_BAUD_RATES)})')
-        if self.protocol == '2.0' and max(self.servo_ids) > 252:
+        if self.protocol not in (1.0, 2.0):
+            raise ConfigError(f'protocol: {self.protocol} is neither 1.0 nor 2.0')
+        if self.protocol == 2.0 and max(self.servo_ids) > 252:
             raise ConfigError('servo_ids: protocol 2.0 ids go up to 252')

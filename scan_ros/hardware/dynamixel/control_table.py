@@ -305,11 +305,11 @@ PROTOCOL2 = ControlTable(
 TABLES = {'1.0': PROTOCOL1, '2.0': PROTOCOL2}
 
 
-def table_for(protocol: str) -> ControlTable:
-    """The control table of ``protocol`` ('1.0' or '2.0')."""
+def table_for(protocol: str | float) -> ControlTable:
+    """The control table of ``protocol`` (1.0 or 2.0, as a number or a string)."""
     try:
-        return TABLES[protocol]
-    except KeyError:
+        return TABLES[f'{float(protocol):.1f}']
+    except (KeyError, ValueError):
         raise ValueError(f'unknown Dynamixel protocol {protocol!r} (use 1.0 or 2.0)') from None
 
 
