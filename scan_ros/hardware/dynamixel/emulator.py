@@ -84,7 +84,8 @@ class _Servo:
 class DynamixelEmulator:
     """Emulated servos on one pty; runs in its own thread between ``start()`` and ``stop()``."""
 
-    def __init__(self, protocol: str | float = '1.0', servo_ids: tuple[int, ...] | list[int] = (1, 2),
+    def __init__(self, protocol: str | float = '1.0',
+                 servo_ids: tuple[int, ...] | list[int] = (1, 2),
                  plant: ServoPlant | None = None, baud_rate: int = 1000000,
                  return_delay_s: float | None = None, wire_timing: bool = True,
                  link_path: str | None = None, plant_zero_rad: float = math.pi) -> None:
