@@ -16,11 +16,16 @@ from dynamixel_sdk import (
     GroupSyncRead,
     GroupSyncWrite,
     PacketHandler,
-    PortHandler,
 )
+from dynamixel_sdk import PortHandler as StockPortHandler
 
 from scan_ros.hardware.dynamixel import control_table as ct
 from scan_ros.hardware.dynamixel import packets as pk
+
+# The SDK's PortHandler spins while it waits for a reply, starving the emulator's thread in
+# this same process on a loaded machine; the driver's subclass waits in select() instead.
+# Everything else below is stock dynamixel_sdk. The stock handler is checked once too.
+from scan_ros.hardware.dynamixel.bus import WaitingPortHandler as PortHandler
 from scan_ros.hardware.dynamixel.emulator import DynamixelEmulator
 from scan_ros.hardware.finite_speed_plant import FiniteSpeedPlant
 
@@ -31,7 +36,7 @@ P1, P2 = ct.PROTOCOL1, ct.PROTOCOL2
 def bus(request):
     """(emulator, PortHandler, PacketHandler) for protocol request.param."""
     protocol = getattr(request, 'param', '1.0')
-    emu = DynamixelEmulator(protocol, (1, 2), return_delay_s=0.0).start()
+    emu = DynamixelEmulator(float(protocol), (1, 2), return_delay_s=0.0).start()  # 1.0 or '1.0'
     port = PortHandler(emu.path)
     assert port.openPort()
     yield emu, port, PacketHandler(float(protocol))
@@ -53,6 +58,15 @@ def test_ping_reports_the_model_and_absent_ids_time_out(bus):
     assert (model, result, error) == (emu.table.model_number, COMM_SUCCESS, 0)
     _, result, _ = ph.ping(port, 9)
     assert result == COMM_RX_TIMEOUT
+
+
+@pytest.mark.parametrize('protocol', ['1.0', '2.0'])
+def test_the_stock_port_handler_works_too(protocol):
+    with DynamixelEmulator(protocol, (1, 2), return_delay_s=0.0) as emu:
+        port, ph = StockPortHandler(emu.path), PacketHandler(float(protocol))
+        assert port.openPort()
+        assert ph.ping(port, 2)[:2] == (emu.table.model_number, COMM_SUCCESS)
+        port.closePort()
 
 
 @pytest.mark.parametrize('bus', ['1.0', '2.0'], indirect=True)

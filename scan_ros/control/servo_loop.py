@@ -72,7 +72,8 @@ class ServoLoopConfig:
                                       'loaded (stale tension is then an ERROR) [N]',
                                       low=0.0, high=10.0)
     require_tension: bool = setting(True, 'refuse to pull a cable without a fresh tension; '
-                                    'false only to commission servos with no load cells')
+                                    'false only to commission servos with no load cells',
+                                    read_only=True)
     torque_on_start: bool = setting(False, 'enable torque (holding the present position) once '
                                     'the bus is connected', read_only=True)
     stall_torque_nm: float = setting(ct.STALL_TORQUE_NM, 'torque at load fraction 1, for the '

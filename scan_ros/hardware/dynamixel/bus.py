@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import os
+import select
 import termios
 import time
 from pathlib import Path
@@ -32,6 +33,26 @@ from scan_ros.hardware.interfaces import (
 
 _PORT_ERRORS = (serial.SerialException, OSError, termios.error)
 REBOOT_WAIT_S = 0.5     # an MX-28(2.0) answers again well within this after a REBOOT
+READ_WAIT_S = 0.0005    # longest sleep in a read that has no bytes yet
+PING_ATTEMPTS = 3       # pings per servo at open before it counts as absent
+
+
+class WaitingPortHandler(PortHandler):
+    """dynamixel_sdk's PortHandler, but a read with nothing to read sleeps in select()
+    (up to READ_WAIT_S) instead of returning at once.
+
+    The SDK's rxPacket calls readPort in a loop until the status packet is complete, so with
+    the stock handler it spins a CPU core (and holds the GIL) for the whole reply time. Here
+    it waits for the bytes in the kernel and wakes the moment they arrive; packet handling,
+    timeouts and results are the SDK's own.
+    """
+
+    def readPort(self, length):
+        data = self.ser.read(length)
+        if not data:
+            select.select([self.ser.fileno()], [], [], READ_WAIT_S)
+            data = self.ser.read(length)
+        return data
 
 
 def ftdi_latency_warning(port: str, sysfs_root: str | os.PathLike = '/sys') -> str | None:
@@ -123,7 +144,7 @@ class DynamixelBus(ServoBus):
         cfg = self.config
         if not os.path.exists(cfg.port):
             raise PortLostError(f'{cfg.port}: no such port (adapter unplugged?)')
-        port = PortHandler(cfg.port)
+        port = WaitingPortHandler(cfg.port)
         try:
             if not port.setBaudRate(cfg.baud_rate):
                 raise DeviceError(f'{cfg.port}: cannot set {cfg.baud_rate} bit/s')
@@ -256,7 +277,11 @@ class DynamixelBus(ServoBus):
         self._check(dxl_id, f'write {name}', result, error)
 
     def _check_model(self, dxl_id: int) -> None:
-        model, result, error = self._sdk(self._handler.ping, self._port, dxl_id)
+        for _ in range(PING_ATTEMPTS):    # a packet can be lost right after the port opens
+            model, result, error = self._sdk(self._handler.ping, self._port, dxl_id)
+            if result == COMM_SUCCESS:
+                break
+            self._port.is_using = False
         if result != COMM_SUCCESS:
             self._port.is_using = False
             raise CommunicationError(

@@ -100,7 +100,7 @@ class DynamixelEmulator:
         self.received: collections.deque[pk.Packet] = collections.deque(maxlen=256)
         self.counters = collections.Counter()
         self._lock = threading.RLock()
-        self._decoder = pk.Decoder(protocol)
+        self._decoder = pk.Decoder(self.protocol)
         self._pty: PtyPair | None = None
         self._thread: threading.Thread | None = None
         self._running = False
@@ -271,7 +271,7 @@ class DynamixelEmulator:
 
     def _counts(self, plant_rad: float) -> int:
         counts = round((plant_rad + self.plant_zero_rad) / ct.RAD_PER_COUNT)
-        return min(4095, max(0, counts)) if self.protocol == '1.0' else counts
+        return min(ct.ENCODER_MAX, max(0, counts)) if self.protocol == '1.0' else counts
 
     def _set_baud_register(self, servo: _Servo) -> None:
         if self.protocol == '1.0':
