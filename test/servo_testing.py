@@ -106,7 +106,7 @@ class Rig:
             self.emu = DynamixelEmulator(protocol, (1, 2), plant=self.plant,
                                          return_delay_s=0.0, link_path=self.link).start()
         values = {'port': self.link, 'protocol': float(protocol), 'rate_hz': 100.0,
-                  'diagnostics_period_s': 0.2, **params}
+                  'diagnostics_period_s': 0.2, 'max_consecutive_errors': 10, **params}
         self.node = ServoNode(bus=bus, controller_factory=controller_factory, context=context,
                               parameter_overrides=[Parameter(k, value=v)
                                                    for k, v in values.items()])

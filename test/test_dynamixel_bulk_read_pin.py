@@ -13,7 +13,7 @@ from dynamixel_sdk import GroupBulkRead, PacketHandler, PortHandler
 
 from scan_ros.hardware.dynamixel import control_table as ct
 from scan_ros.hardware.dynamixel import packets as pk
-from scan_ros.hardware.dynamixel.bus import DynamixelBus, Protocol1BulkRead
+from scan_ros.hardware.dynamixel.bus import DynamixelBus, Protocol1BulkRead, WaitingPortHandler
 from scan_ros.hardware.dynamixel.config import DynamixelConfig
 from scan_ros.hardware.dynamixel.emulator import DynamixelEmulator
 
@@ -35,7 +35,7 @@ def test_sdk_group_bulk_read_is_broken_on_protocol_1(emulator):
 
 
 def test_workaround_sends_the_documented_packet_and_keeps_error_bytes(emulator):
-    port = PortHandler(emulator.path)
+    port = WaitingPortHandler(emulator.path)
     assert port.openPort()
     items = [(1, 0x1E, 2), (2, 0x24, 2)]     # the notes' example: id1 2 bytes@0x1E, id2 @0x24
     emulator.inject(2, 'overload')

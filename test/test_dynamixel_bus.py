@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import time
 
 import pytest
@@ -187,4 +188,30 @@ def test_hardware_errors_in_words_and_clear_error(protocol):
         bus.clear_error(2)
         state = bus.read_states()[2]
         assert state.errors == [] and state.hardware_error == 0
+        bus.close()
+
+
+@pytest.mark.parametrize('protocol', PROTOCOLS)
+def test_late_and_mismatched_replies_are_communication_errors(protocol):
+    """A reply that comes after the SDK's timeout is read as the answer to the next
+    instruction; the bus must report that as a CommunicationError, never crash."""
+    rng = random.Random(3)
+    with DynamixelEmulator(protocol, (1, 2), return_delay_s=0.0) as emu:
+        bus = make(emu)
+        bus.open()
+        failures = 0
+        for _ in range(16):
+            emu.extra_delay_s = rng.choice([0.0, 0.045])    # the SDK gives up after ~34 ms
+            try:
+                if rng.random() < 0.5:
+                    bus.set_torque(False)
+                else:
+                    bus.read_states()
+            except CommunicationError as exc:
+                assert '\n' not in str(exc)
+                failures += 1
+        assert failures > 0
+        emu.extra_delay_s = 0.0
+        time.sleep(0.2)
+        assert set(bus.read_states()) == {1, 2}
         bus.close()

@@ -192,13 +192,18 @@ class ServoLoop:
 
     # -- inputs (any thread) -------------------------------------------------------------------
 
-    def tension_measured(self, tensions_n: dict[str, float], now: float | None = None) -> None:
-        now = self.clock() if now is None else now
+    def tension_measured(self, tensions_n: dict[str, float], age_s: float = 0.0) -> None:
+        """Tensions by cable name, measured ``age_s`` ago (from the message stamp), so a
+        sample that arrives late is not taken for a fresh one. Older than the sample
+        already held: ignored."""
+        measured_at = self.clock() - max(0.0, age_s)
         with self._lock:
             for cable, value in tensions_n.items():
                 ch = self._by_cable.get(cable)
-                if ch is not None and math.isfinite(value):
-                    ch.tension_n, ch.tension_at = value, now
+                if ch is None or not math.isfinite(value):
+                    continue
+                if ch.tension_at is None or measured_at >= ch.tension_at:
+                    ch.tension_n, ch.tension_at = value, measured_at
 
     def command_positions(self, goals_rad: dict[str, float]) -> list[str]:
         """Shaft-angle goals by servo name; returns why any of them was refused."""

@@ -197,7 +197,13 @@ class ServoNode(Node):
             self._named(msg, msg.effort, list(self.config.cable_names))))
 
     def _on_tension(self, msg: JointState) -> None:
-        self.loop.tension_measured(self._named(msg, msg.effort, list(self.config.cable_names)))
+        age_s = 0.0
+        stamp = msg.header.stamp
+        if stamp.sec or stamp.nanosec:      # unstamped: as old as its arrival
+            now_ns = self.get_clock().now().nanoseconds
+            age_s = (now_ns - (stamp.sec * 1_000_000_000 + stamp.nanosec)) * 1e-9
+        self.loop.tension_measured(self._named(msg, msg.effort, list(self.config.cable_names)),
+                                   age_s)
 
     def _srv_torque(self, request: SetBool.Request, response: SetBool.Response):
         response.success, response.message = self.loop.request('enable_torque', request.data)

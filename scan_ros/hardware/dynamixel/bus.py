@@ -240,12 +240,22 @@ class DynamixelBus(ServoBus):
         return self._port
 
     def _sdk(self, fn, *args):
-        """Call into the SDK; a vanished port becomes PortLostError (and closes the bus)."""
+        """Call into the SDK; a vanished port becomes PortLostError (and closes the bus).
+
+        A status packet that arrives after the SDK gave up on it is taken for the reply to
+        the next instruction; the SDK then indexes past its end (IndexError): that is a
+        corrupt reply, a CommunicationError, not a bug here.
+        """
         try:
             return fn(*args)
         except _PORT_ERRORS as exc:
             self.close()
             raise PortLostError(f'{self.config.port}: port lost ({_reason(exc)})') from None
+        except IndexError:
+            if self._port is not None:
+                self._port.is_using = False
+            raise CommunicationError(f'{self.config.port}: malformed or mismatched status '
+                                     'packet') from None
 
     def _check(self, dxl_id: int, what: str, result: int, error: int) -> None:
         if result != COMM_SUCCESS:
@@ -262,11 +272,17 @@ class DynamixelBus(ServoBus):
             raise CommunicationError(f'{self.config.port}: servo {dxl_id} {what} refused: '
                                      f'{", ".join(words)}')
 
+    def _check_length(self, dxl_id: int, what: str, data, length: int) -> None:
+        if len(data) != length:
+            raise CommunicationError(f'{self.config.port}: servo {dxl_id} {what}: '
+                                     f'{len(data)} bytes instead of {length}')
+
     def _read(self, dxl_id: int, name: str) -> int:
         reg = self.table[name]
         data, result, error = self._sdk(self._handler.readTxRx, self._need_open(), dxl_id,
                                         reg.address, reg.size)
         self._check(dxl_id, f'read {name}', result, error)
+        self._check_length(dxl_id, name, data, reg.size)
         return reg.to_count(int.from_bytes(bytes(data), 'little'))
 
     def _write(self, dxl_id: int, name: str, count: int) -> None:
@@ -308,6 +324,7 @@ class DynamixelBus(ServoBus):
             data, result, error = self._sdk(self._handler.readTxRx, self._port, dxl_id,
                                             first.address, 2 * len(wanted))
             self._check(dxl_id, 'read indirect addresses', result, error)
+            self._check_length(dxl_id, 'indirect addresses', data, 2 * len(wanted))
             present = [data[2 * k] | (data[2 * k + 1] << 8) for k in range(len(wanted))]
             if present != wanted:
                 need.append(('indirect', wanted))
@@ -350,7 +367,8 @@ class DynamixelBus(ServoBus):
 
     def _decode_p2(self, dxl_id: int) -> ServoState:
         counts = {}
-        start, _ = self._block
+        start, length = self._block
+        self._check_length(dxl_id, 'sync read', self._reader.data_dict.get(dxl_id, []), length)
         for name, slot, size in ct.indirect_layout(self.table):
             address = start + slot - 1
             if not self._reader.isAvailable(dxl_id, address, size):

@@ -21,6 +21,7 @@ import collections
 import math
 import os
 import select
+import sys
 import threading
 import time
 
@@ -36,6 +37,7 @@ FAULTS = {'overload': ('P1_OVERLOAD', 'P2_HW_OVERLOAD'),
 _P2_BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 1000000: 3, 2000000: 4, 3000000: 5,
                   4000000: 6, 4500000: 7}
 _STALE_BYTES_S = 0.05    # a partial packet older than this is line noise
+SWITCH_INTERVAL_S = 0.0005
 
 
 class _Servo:
@@ -97,6 +99,7 @@ class DynamixelEmulator:
         self.link_path = link_path
         self.plant_zero_rad = plant_zero_rad
         self.servos = {i: _Servo(i, self.table) for i in servo_ids}
+        self.extra_delay_s = 0.0      # added to every reply: a slow servo, for tests
         self.received: collections.deque[pk.Packet] = collections.deque(maxlen=256)
         self.counters = collections.Counter()
         self._lock = threading.RLock()
@@ -134,6 +137,10 @@ class DynamixelEmulator:
         return self._pty is not None
 
     def start(self) -> DynamixelEmulator:
+        # In the driver's process this thread competes for the GIL with the driver and
+        # whatever else runs; a 5 ms switch interval would delay replies past the SDK's
+        # timeouts, so hand the GIL over at least every 0.5 ms (process-wide, harmless).
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self.replug()
         self._running = True
         self._thread = threading.Thread(target=self._run, name='dxl-emulator', daemon=True)
@@ -256,6 +263,7 @@ class DynamixelEmulator:
             replies = self._execute(packet)
         for servo, reply in replies:
             delay = servo.value('return_delay_time') * 2e-6 if self.wire_timing else 0.0
+            delay += self.extra_delay_s
             t += delay + self._wire_s(len(reply))
             wait = t - time.monotonic()
             if wait > 0:
