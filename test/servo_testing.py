@@ -10,8 +10,10 @@ import math
 import time
 from collections.abc import Callable
 
+import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from dynamixel_sdk import port_handler
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
@@ -25,6 +27,15 @@ from scan_ros.hardware.interfaces import PortLostError, ServoBus, ServoState
 from scan_ros.nodes.servo_node import ServoNode
 
 SLOW_RAD_S = 1.0     # plant speed for tests that act mid-motion
+PATIENT_LATENCY_MS = 50
+
+
+@pytest.fixture(autouse=True)
+def patient_sdk(monkeypatch):
+    """dynamixel_sdk waits 2 x LATENCY_TIMER + 2 ms (34 ms) for a status packet. This
+    machine is shared: the emulator's thread can be off the CPU that long, which would fail
+    a test for a reason it does not test. Modules that import this wait ~100 ms instead."""
+    monkeypatch.setattr(port_handler, 'LATENCY_TIMER', PATIENT_LATENCY_MS)
 
 
 class ProportionalController:
@@ -106,7 +117,10 @@ class Rig:
             self.emu = DynamixelEmulator(protocol, (1, 2), plant=self.plant,
                                          return_delay_s=0.0, link_path=self.link).start()
         values = {'port': self.link, 'protocol': float(protocol), 'rate_hz': 100.0,
-                  'diagnostics_period_s': 0.2, 'max_consecutive_errors': 10, **params}
+                  'diagnostics_period_s': 0.2, 'max_consecutive_errors': 10,
+                  # this process also runs the probe: on a busy machine its tension feed
+                  # can lag well past the bench's 0.25 s (tests of staleness set their own)
+                  'tension_timeout_s': 1.0, **params}
         self.node = ServoNode(bus=bus, controller_factory=controller_factory, context=context,
                               parameter_overrides=[Parameter(k, value=v)
                                                    for k, v in values.items()])

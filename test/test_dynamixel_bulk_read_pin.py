@@ -10,6 +10,7 @@ from __future__ import annotations
 import dynamixel_sdk
 import pytest
 from dynamixel_sdk import GroupBulkRead, PacketHandler, PortHandler
+from servo_testing import patient_sdk  # noqa: F401 - autouse fixture
 
 from scan_ros.hardware.dynamixel import control_table as ct
 from scan_ros.hardware.dynamixel import packets as pk

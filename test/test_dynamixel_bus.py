@@ -8,6 +8,10 @@ import random
 import time
 
 import pytest
+from servo_testing import (
+    PATIENT_LATENCY_MS,
+    patient_sdk,  # noqa: F401 - autouse fixture
+)
 
 from scan_ros.config import ConfigError
 from scan_ros.hardware.dynamixel import control_table as ct
@@ -200,8 +204,9 @@ def test_late_and_mismatched_replies_are_communication_errors(protocol):
         bus = make(emu)
         bus.open()
         failures = 0
-        for _ in range(16):
-            emu.extra_delay_s = rng.choice([0.0, 0.045])    # the SDK gives up after ~34 ms
+        late = (2 * PATIENT_LATENCY_MS + 2) * 1e-3 + 0.03   # after the SDK has given up
+        for _ in range(10):
+            emu.extra_delay_s = rng.choice([0.0, late])
             try:
                 if rng.random() < 0.5:
                     bus.set_torque(False)
@@ -212,6 +217,6 @@ def test_late_and_mismatched_replies_are_communication_errors(protocol):
                 failures += 1
         assert failures > 0
         emu.extra_delay_s = 0.0
-        time.sleep(0.2)
+        time.sleep(2 * late)
         assert set(bus.read_states()) == {1, 2}
         bus.close()

@@ -18,6 +18,7 @@ from dynamixel_sdk import (
     PacketHandler,
 )
 from dynamixel_sdk import PortHandler as StockPortHandler
+from servo_testing import patient_sdk  # noqa: F401 - autouse fixture
 
 from scan_ros.hardware.dynamixel import control_table as ct
 from scan_ros.hardware.dynamixel import packets as pk

@@ -8,7 +8,13 @@ import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
-from servo_testing import SLOW_RAD_S, PlantBus, ProportionalController, Rig
+from servo_testing import (
+    SLOW_RAD_S,
+    PlantBus,
+    ProportionalController,
+    Rig,
+    patient_sdk,  # noqa: F401 - autouse fixture
+)
 
 from scan_ros import names
 from scan_ros.config import ConfigError

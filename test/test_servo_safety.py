@@ -7,7 +7,11 @@ import time
 
 import pytest
 from rclpy.context import Context
-from servo_testing import SLOW_RAD_S, Rig
+from servo_testing import (
+    SLOW_RAD_S,
+    Rig,
+    patient_sdk,  # noqa: F401 - autouse fixture
+)
 from std_srvs.srv import SetBool
 
 from scan_ros import names
@@ -129,6 +133,13 @@ def test_unplug_keeps_running_reconnects_and_does_not_resume_old_goals(rig_facto
     rig.torque(True)
     rig.publish(names.SERVO_COMMAND, ['servo_a'], [1.2])
     assert rig.spin_until(lambda: rig.position(0) > 0.2)
+    opens = []
+    real_open = rig.node.bus.open
+
+    def recording_open():
+        opens.append(time.monotonic())
+        real_open()
+    rig.node.bus.open = recording_open
     rig.emu.unplug()
     error = rig.wait_status('servo_node: bus', diagnostics.ERROR)
     assert 'disconnected' in error.message
@@ -137,10 +148,12 @@ def test_unplug_keeps_running_reconnects_and_does_not_resume_old_goals(rig_facto
     # the adapter lost power with the servos: they stopped where they were
     rig.emu.write(1, 'goal_position', rig.emu.read(1, 'present_position'))
     held = rig.emu.position_rad(1)
-    count, attempts = len(rig.joints), loop.connect_attempts
-    rig.spin_for(1.0)
+    count = len(rig.joints)
+    rig.spin_for(1.2)
     assert len(rig.joints) <= count + 1                 # nothing published while lost
-    assert 3 <= loop.connect_attempts - attempts <= 12  # back-off 0.05 .. 0.4 s
+    gaps = [b - a for a, b in zip(opens, opens[1:], strict=False)]
+    assert len(opens) >= 4 and gaps[0] < 0.2            # retries at once, then backs off
+    assert all(0.04 < g < 0.4 + 0.2 for g in gaps) and max(gaps) > 0.3
     assert rig.node._thread.is_alive()
     rig.emu.replug()
     assert rig.spin_until(lambda: loop.connected and len(rig.joints) > count + 5)

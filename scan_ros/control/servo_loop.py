@@ -602,7 +602,8 @@ class ServoLoop:
         values: dict[str, object] = {'connected': self.connected,
                                      'loop_hz': f'{self.loop_hz:.1f}',
                                      'cycles': self.cycles, 'comm_errors': self.comm_errors,
-                                     'reconnects': self.reconnects}
+                                     'reconnects': self.reconnects,
+                                     'connect_attempts': self.connect_attempts}
         if self.last_error:
             values['last_error'] = self.last_error
         warnings = list(getattr(self.bus, 'warnings', []))
