@@ -259,6 +259,9 @@ class ServoLoop:
             states = self.bus.read_states()
         except DeviceError as exc:
             self.bus.close()
+            if str(exc) != self.last_error:     # say it once, not at every retry
+                self.log.error('servo bus: %s; retrying every %.1f s at most', exc,
+                               self.config.reconnect_max_s)
             self._schedule_retry(now, str(exc))
             return False
         with self._lock:
@@ -317,6 +320,8 @@ class ServoLoop:
         try:
             if getattr(self.bus, 'is_open', True):
                 self.bus.set_torque(False)
+            elif self.ever_connected:
+                problem = 'torque off not possible: the bus is disconnected'
         except DeviceError as exc:
             problem = f'torque off failed: {exc}'
         finally:
@@ -378,7 +383,8 @@ class ServoLoop:
 
     def _reset_channel(self, ch: Channel, state: ServoState) -> None:
         ch.state = state
-        ch.mode, ch.setpoint_n, ch.hold_limit_rad = HOLD, None, None
+        ch.mode = RELEASE if ch.tripped else HOLD     # an over-tension trip still backs off
+        ch.setpoint_n, ch.hold_limit_rad = None, None
         ch.goal_rad = ch.command_rad = state.position_rad
         ch.controller_fresh = False
 
