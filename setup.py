@@ -25,7 +25,10 @@ setup(
         'console_scripts': [
             'scan_model = scan_ros.cli.scan_model:main',
             'model_node = scan_ros.nodes.model_node:main',
-            'model_demo = scan_ros.cli.model_demo:main',
+            'scan_demo = scan_ros.cli.demo:main',
+            'camera_node = scan_ros.nodes.camera_node:main',
+            'camera_calibrate = scan_ros.cli.camera_calibrate:main',
+            'tension_node = scan_ros.nodes.tension_node:main',
             'servo_node = scan_ros.nodes.servo_node:main',
         ],
     },

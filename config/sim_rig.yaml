@@ -1,6 +1,34 @@
-# ROS parameters of the simulated bench, one section per node. '/**/<node>' matches any
-# namespace.
+# Parameters of the simulated bench. One section per node; keep edits inside your node's section.
 
+# --- tension_node (owner: load cells; docs/interfaces.md "tension_node") ---
+/**/tension_node:
+  ros__parameters:
+    # in-process: the simulated rig injects its sensor (backend sim); on the virtual bench
+    # the node runs with backend serial against the emulated displays instead
+    backend: sim
+    channels: [cable_a, cable_b]
+    stale_after_s: 0.5
+# --- end of tension_node ---
+
+# --- camera_node (owner: camera; docs/interfaces.md "camera_node") ---
+/**/camera_node:
+  ros__parameters:
+    # in-process the simulated rig passes its shape_source; the camera renders that shape
+    source: sim
+    width: 1280
+    height: 720
+    fps: 30.0
+    marker_color: red           # the sim draws the bead in this colour
+    sim_field_of_view_m: 0.12
+    sim_distance_m: 0.25
+    sim_centre_z_m: 0.019
+    sim_noise_std: 3.0
+    sim_blur_sigma_px: 0.8
+    sim_lighting_variation: 0.05
+    publish_debug_image: false
+# --- end of camera_node ---
+
+# --- servo_node (owner: servos; docs/interfaces.md "servo_node") ---
 /**/servo_node:
   ros__parameters:
     # The simulated rig passes its ServoBus to servo_node in its own process. Against the
@@ -22,3 +50,4 @@
     tension_timeout_s: 0.25
     require_tension: true
     torque_on_start: false
+# --- end of servo_node ---
