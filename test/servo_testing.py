@@ -45,13 +45,15 @@ class ProportionalController:
         self.gain, self.max_step = gain_m_per_n, max_step_m
         self.goal_m = 0.0
         self.resets = 0
+        self.last_age_s: float | None = None
 
     def reset(self, position_m: float) -> None:
         self.goal_m = position_m
         self.resets += 1
 
     def update(self, setpoint_n: float, tension_n: float, position_m: float,
-               dt_s: float) -> float:
+               dt_s: float, tension_age_s: float = 0.0) -> float:
+        self.last_age_s = tension_age_s
         step = self.gain * (setpoint_n - tension_n)
         self.goal_m += max(-self.max_step, min(self.max_step, step))
         return self.goal_m

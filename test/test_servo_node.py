@@ -81,7 +81,9 @@ def test_tension_setpoint_is_tracked_by_the_controller(rig_factory):
     rig.torque(True)
     rig.publish(names.TENSION_SETPOINT, ['cable_a'], [2.0])
     assert rig.spin_until(lambda: abs(10.0 * rig.position(0) - 2.0) < 0.05, timeout_s=8.0)
-    assert rig.node.loop.channels[0].mode == 'tension'
+    channel = rig.node.loop.channels[0]
+    assert channel.mode == 'tension' and channel.controller.resets >= 1
+    assert 0.0 <= channel.controller.last_age_s < 1.0    # the sample's age is passed on
     problems = rig.node.loop.command_tensions({'cable_a': 12.0})
     assert problems and 'outside 0 .. 10 N' in problems[0]
 

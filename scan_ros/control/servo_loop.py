@@ -22,6 +22,7 @@ Safety rules (each one is a test in test/test_servo_safety.py):
 
 from __future__ import annotations
 
+import inspect
 import logging
 import math
 import queue
@@ -128,6 +129,7 @@ class Channel:
     command_rad: float = 0.0
     setpoint_n: float | None = None
     controller: object | None = None
+    controller_takes_age: bool = False  # update(..., tension_age_s=) is accepted
     controller_fresh: bool = False      # reset() called since the tension came back
     fault: list[str] = field(default_factory=list)
     tripped: bool = False
@@ -231,6 +233,8 @@ class ServoLoop:
                     continue
                 if ch.controller is None:
                     ch.controller = self.controller_factory()
+                    ch.controller_takes_age = 'tension_age_s' in \
+                        inspect.signature(ch.controller.update).parameters
                 if ch.mode != TENSION:
                     ch.controller_fresh = False
                 ch.mode, ch.setpoint_n = TENSION, value
@@ -425,7 +429,9 @@ class ServoLoop:
             if not ch.controller_fresh:
                 ch.controller.reset(pos * radius)
                 ch.controller_fresh = True
-            target = ch.controller.update(ch.setpoint_n, ch.tension_n, pos * radius, dt) / radius
+            extra = {'tension_age_s': now - ch.tension_at} if ch.controller_takes_age else {}
+            target = ch.controller.update(ch.setpoint_n, ch.tension_n, pos * radius, dt,
+                                          **extra) / radius
         elif ch.mode == TENSION:
             ch.controller_fresh = False       # hold until the tension is back, then restart
         if cfg.require_tension and not fresh:
