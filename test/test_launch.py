@@ -5,6 +5,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 LAUNCH = ROOT / 'launch' / 'scan_bench.launch.py'
 
@@ -104,3 +106,25 @@ def test_every_experiment_and_bringup_parameter_is_documented():
     for cls in (ExperimentConfig, ProtocolConfig, SettleConfig, BringupConfig):
         for f, _ in field_info(cls):
             assert f'| `{f.name}` |' in section, f'{cls.__name__}.{f.name} not in docs'
+
+
+@pytest.mark.parametrize('name', ['real_rig.yaml', 'sim_rig.yaml'])
+def test_every_node_section_of_the_rig_files_is_valid(name):
+    """Each node the launch file (or bringup) starts accepts its section of the rig file."""
+    from scan_ros.config import load_section
+    from scan_ros.experiments.settings import load_experiment_settings
+    from scan_ros.hardware.loadcell.config import TensionNodeConfig
+    from scan_ros.nodes.bringup import load_bringup_config
+    from scan_ros.nodes.camera_node import CameraNodeConfig
+    from scan_ros.nodes.model_node import ModelNodeConfig
+    from scan_ros.nodes.servo_node import ServoNodeConfig
+    path = ROOT / 'config' / name
+    classes = {'tension_node': TensionNodeConfig, 'servo_node': ServoNodeConfig,
+               'camera_node': CameraNodeConfig, 'model_node': ModelNodeConfig}
+    consts = _constants(ast.parse(LAUNCH.read_text()))
+    for node in consts['EXECUTABLES']:
+        if node == 'experiment_node':
+            load_experiment_settings(path)
+        else:
+            load_section(classes[node], path, node)
+    assert load_bringup_config(path).rig == ('hardware' if name == 'real_rig.yaml' else 'sim')
