@@ -192,7 +192,7 @@ class Bringup:
             else:
                 exp.shutdown(executor)
         if executor is not None:
-            executor.shutdown(timeout_sec=2.0)
+            stop_executor(executor)
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         # servo first: torque off straight on the bus, whatever ROS is doing
@@ -213,6 +213,22 @@ class Bringup:
             set_shared_rig(None)
         if self._own_context:
             rclpy.try_shutdown(context=self.context)
+
+
+def stop_executor(executor: Any, timeout_s: float = 2.0) -> None:
+    """Stop an executor that may be spinning in another thread, without losing callbacks.
+
+    rclpy up to 7.1.x ``Executor.shutdown`` destroys its guard condition without waiting for
+    the callbacks in flight (its wait is skipped), which then fail with InvalidHandle and
+    print "exception was never retrieved" at exit. So: take the nodes off (nothing new is
+    dispatched), wait for the running callbacks, then shut down.
+    """
+    for node in list(executor.get_nodes()):
+        executor.remove_node(node)
+    tracker = getattr(executor, '_work_tracker', None)
+    if tracker is not None:
+        tracker.wait(timeout_s)
+    executor.shutdown(timeout_sec=timeout_s)
 
 
 def _no_signal_handlers():
