@@ -48,7 +48,8 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
              run_name: str = '', settle: dict[str, Any] | None = None, report: bool = True,
              namespace: str = 'scan', say: Callable[[str], None] = print,
              sim_overrides: dict[str, Any] | None = None,
-             node_overrides: dict[str, dict[str, Any]] | None = None) -> DemoResult:
+             node_overrides: dict[str, dict[str, Any]] | None = None,
+             log_level: str = 'warn') -> DemoResult:
     """Free bending on the simulated rig, then calibration and report (see module docs)."""
     from scan_ros.experiments.report import make_report
     from scan_ros.nodes.bringup import Bringup
@@ -66,7 +67,9 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
     for name, values in (node_overrides or {}).items():
         overrides.setdefault(name, {}).update(values)
     overrides['experiment_node'] = exp_params
-    bringup = Bringup(namespace=namespace, overrides=overrides, sim_overrides=sim)
+    # the nodes' own INFO lines would drown the demo's progress: warnings and errors only
+    bringup = Bringup(namespace=namespace, ros_args=['--log-level', log_level],
+                      overrides=overrides, sim_overrides=sim)
     state, run_dir, started = 'failed', None, time.monotonic()
     try:
         bringup.start()
@@ -137,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--true-friction', type=float, default=0.10,
                         help="the simulated manipulator's knot friction")
     parser.add_argument('--no-report', action='store_true', help='skip calibration and report')
+    parser.add_argument('--log-level', default='warn', choices=('debug', 'info', 'warn', 'error'),
+                        help="the nodes' log level (default: warn)")
     args = parser.parse_args(argv)
     problems = []
     if not 1 <= args.cycles <= 100:
@@ -155,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run_demo(args.output, cycles=args.cycles, max_tension_n=args.max_tension,
                           step_n=args.step, true_modulus_pa=args.true_modulus_gpa * 1e9,
-                          true_friction=args.true_friction, report=not args.no_report)
+                          true_friction=args.true_friction, report=not args.no_report,
+                          log_level=args.log_level)
     except KeyboardInterrupt:
         print('scan_demo: interrupted; the rig was left safe and the partial recording is '
               f'readable under {Path(args.output).resolve()}', file=sys.stderr)
