@@ -213,6 +213,12 @@ def test_kill_9_mid_run_leaves_readable_files(tmp_path):
         assert len(efforts) == 1
     csv_lines = (run / 'steps.csv').read_text().splitlines()
     assert csv_lines[0] == 'step,tension_n' and len(csv_lines) - 1 >= len(rows)
+    # without run.mcap the reader goes through the finished segments
+    from scan_ros.recording.reader import iter_decoded, iter_recording
+    raw = list(iter_recording(run))
+    assert len(raw) == 20 * len(segs) and raw[0].type_name == 'sensor_msgs/msg/JointState'
+    assert [m.effort[0] for _, _, m in iter_decoded(run)][::20] == \
+        [float(k) for k in range(len(segs))]
     merged = merge_segments(run)
     counts = [m.ros_msg.effort[0] for m in read_ros2_messages(str(merged))]
     assert len(counts) == 20 * len(segs)

@@ -99,7 +99,10 @@ class Progress:
 
     def line(self) -> str:
         left = f'{self.eta_s:.0f} s left' if math.isfinite(self.eta_s) else 'time left unknown'
-        return f'{self.protocol}: step {self.step} of {self.steps} ({self.label}), {left}'
+        label = f' ({self.label})' if self.label else ''
+        if self.state in ('finished', 'aborted', 'failed'):
+            return f'{self.protocol}: {self.state} after step {self.step} of {self.steps}'
+        return f'{self.protocol}: step {self.step} of {self.steps}{label}, {left}'
 
 
 class RigIO(abc.ABC):
