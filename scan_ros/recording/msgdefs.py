@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -45,8 +46,13 @@ def split_type_name(type_name: str) -> tuple[str, str]:
 
 
 def _prefixes() -> list[Path]:
+    """AMENT_PREFIX_PATH, then this interpreter's prefix (the PyPI ROS wheels install their
+    .msg files under <venv>/share without setting AMENT_PREFIX_PATH)."""
     raw = os.environ.get('AMENT_PREFIX_PATH', '')
-    return [Path(p) for p in raw.split(os.pathsep) if p]
+    out = [Path(p) for p in raw.split(os.pathsep) if p]
+    if Path(sys.prefix) not in out:
+        out.append(Path(sys.prefix))
+    return out
 
 
 @lru_cache(maxsize=256)
