@@ -110,8 +110,9 @@ def rig(ros_context, tmp_path):
 
     made = []
     yield make
+    from scan_ros.nodes.bringup import stop_executor
     for ex, thread, *nodes in made:
-        ex.shutdown(timeout_sec=2)
+        stop_executor(ex)
         thread.join(timeout=5)
         for n in nodes:
             n.destroy_node()

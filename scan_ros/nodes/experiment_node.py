@@ -42,54 +42,13 @@ from scan_ros.experiments.runner import (
     ExperimentAbortedError,
     Progress,
     ProtocolRunner,
-    RigIO,
     SettleConfig,
-    Snapshot,
 )
 from scan_ros.experiments.settings import ExperimentConfig
 from scan_ros.nodes import diagnostics as diag
+from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, path_points
 from scan_ros.nodes.parameters import declare_config, validate_changes
-from scan_ros.recording import SegmentedMcapWriter, StepLog, write_run_info
-
-
-def _now_s() -> float:
-    return time.monotonic()
-
-
-def _path_points(msg: PathMsg) -> np.ndarray:
-    return np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
-                     for p in msg.poses], dtype=float).reshape(-1, 3)
-
-
-class _Latest:
-    """Thread-safe latest measurements (filled by subscription callbacks)."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.tensions: dict[str, float] = {}
-        self.tension_stamp: float | None = None
-        self.tip: np.ndarray | None = None
-        self.tip_stamp: float | None = None
-        self.backbone: np.ndarray | None = None
-        self.servo: dict[str, float] = {}
-        self.displacement: dict[str, float] = {}
-        self.model_tip: np.ndarray | None = None
-        self.model_backbone: np.ndarray | None = None
-        self.model_stamp: float | None = None
-
-    def snapshot(self) -> Snapshot:
-        with self.lock:
-            return Snapshot(
-                time_s=_now_s(), tensions_n=dict(self.tensions),
-                tension_stamp_s=self.tension_stamp,
-                tip_m=None if self.tip is None else self.tip.copy(), tip_stamp_s=self.tip_stamp,
-                backbone_m=None if self.backbone is None else self.backbone.copy(),
-                servo_positions_rad=dict(self.servo),
-                cable_displacements_m=dict(self.displacement),
-                model_tip_m=None if self.model_tip is None else self.model_tip.copy(),
-                model_backbone_m=None if self.model_backbone is None else
-                self.model_backbone.copy(),
-                model_stamp_s=self.model_stamp)
+from scan_ros.recording import write_run_info
 
 
 class ExperimentNode(Node):
@@ -103,14 +62,14 @@ class ExperimentNode(Node):
         self.protocol_config.check()
         self.add_on_set_parameters_callback(self._check_parameters)
         self.run_info_extra: dict[str, Any] = {}   # bringup adds e.g. the simulated truth
-        self.latest = _Latest()
+        self.latest = Latest()
         self.last_run_dir: Path | None = None
         self.last_error = ''
         self.unsettled_steps = 0
         self._progress = Progress('', 0, 0, float('nan'), 'idle')
         self._thread: threading.Thread | None = None
-        self._abort = threading.Event()
-        self._confirm = threading.Event()
+        self.abort_event = threading.Event()
+        self.confirm_event = threading.Event()
         self._done = threading.Event()
         self._setpoints: dict[str, float] = {c: 0.0 for c in names.CABLE_NAMES}
         self._holding = False
@@ -144,9 +103,9 @@ class ExperimentNode(Node):
         self.create_service(Trigger, names.EXPERIMENT_ABORT, self._on_abort, callback_group=control)
         self.create_service(Trigger, names.EXPERIMENT_CONFIRM, self._on_confirm,
                             callback_group=control)
-        self._release = self.create_client(Trigger, names.SERVO_RELEASE,
+        self.release_client = self.create_client(Trigger, names.SERVO_RELEASE,
                                            callback_group=self._clients_group)
-        self._torque = self.create_client(SetBool, names.SERVO_TORQUE,
+        self.torque_client = self.create_client(SetBool, names.SERVO_TORQUE,
                                           callback_group=self._clients_group)
         self._diag = diag.DiagnosticsPublisher(self)
         self.create_timer(self.config.status_period_s, self._tick, callback_group=control)
@@ -181,7 +140,7 @@ class ExperimentNode(Node):
 
     # -- subscriptions --------------------------------------------------------------------------
     def _on_tension(self, msg: JointState) -> None:
-        now = _now_s()
+        now = now_s()
         with self.latest.lock:
             for name, value in zip(msg.name, msg.effort, strict=False):
                 self.latest.tensions[name] = float(value)
@@ -198,24 +157,24 @@ class ExperimentNode(Node):
                 self.latest.displacement[name] = float(value)
 
     def _on_tip(self, msg: PointStamped) -> None:
-        now = _now_s()
+        now = now_s()
         with self.latest.lock:
             self.latest.tip = np.array([msg.point.x, msg.point.y, msg.point.z])
             self.latest.tip_stamp = now
 
     def _on_backbone(self, msg: PathMsg) -> None:
-        points = _path_points(msg)
+        points = path_points(msg)
         with self.latest.lock:
             self.latest.backbone = points
 
     def _on_model_tip(self, msg: PointStamped) -> None:
-        now = _now_s()
+        now = now_s()
         with self.latest.lock:
             self.latest.model_tip = np.array([msg.point.x, msg.point.y, msg.point.z])
             self.latest.model_stamp = now
 
     def _on_model_path(self, msg: PathMsg) -> None:
-        points = _path_points(msg)
+        points = path_points(msg)
         with self.latest.lock:
             self.latest.model_backbone = points
 
@@ -241,7 +200,7 @@ class ExperimentNode(Node):
 
     def _on_confirm(self, request, response):
         waiting = self._progress.state == 'waiting_operator'
-        self._confirm.set()
+        self.confirm_event.set()
         response.success = waiting
         response.message = 'confirmed' if waiting else 'nothing to confirm right now'
         return response
@@ -264,8 +223,8 @@ class ExperimentNode(Node):
             except ConfigError as exc:
                 return False, str(exc)
             run_dir = self._new_run_dir()
-            self._abort.clear()
-            self._confirm.clear()
+            self.abort_event.clear()
+            self.confirm_event.clear()
             self._done.clear()
             self.last_run_dir = run_dir
             self.last_error = ''
@@ -276,8 +235,8 @@ class ExperimentNode(Node):
             return True, str(run_dir)
 
     def abort(self) -> None:
-        self._abort.set()
-        self._confirm.set()
+        self.abort_event.set()
+        self.confirm_event.set()
 
     def wait_done(self, timeout_s: float | None = None) -> bool:
         """Block until the run in progress has ended (True) or the timeout passed."""
@@ -303,7 +262,7 @@ class ExperimentNode(Node):
             'experiment': asdict(self.config), 'protocol_config': asdict(self.protocol_config),
             'settle': asdict(self.settle_config), 'steps': len(steps),
             'step_labels': [s.label for s in steps], **self.run_info_extra}
-        io = _RosRigIO(self, run_dir, steps)
+        io = RosRigIO(self, run_dir, steps)
         try:
             run_dir.mkdir(parents=True, exist_ok=False)
             write_run_info(run_dir, info)
@@ -324,7 +283,7 @@ class ExperimentNode(Node):
             self.last_error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             info['error'] = self.last_error
             self.get_logger().error(f'run {run_dir.name} failed: {self.last_error}')
-            self._set_progress(Progress(self.protocol_config.protocol, 0, len(steps),
+            self.set_progress(Progress(self.protocol_config.protocol, 0, len(steps),
                                         float('nan'), 'failed', message=self.last_error))
         finally:
             try:
@@ -344,7 +303,7 @@ class ExperimentNode(Node):
             self._done.set()
 
     # -- outputs ------------------------------------------------------------------------------
-    def _set_progress(self, progress: Progress) -> None:
+    def set_progress(self, progress: Progress) -> None:
         self._progress = progress
         self._publish_status()
 
@@ -416,172 +375,6 @@ class ExperimentNode(Node):
                 time.sleep(0.05)
         if self._thread is not None:
             self._thread.join(timeout=max(0.0, deadline - time.monotonic()))
-
-
-class _RosRigIO(RigIO):
-    """The runner's view of the rig, over the node's topics and services."""
-
-    def __init__(self, node: ExperimentNode, run_dir: Path, steps: list[Step]) -> None:
-        self.node = node
-        self.run_dir = run_dir
-        self.steps = steps
-        self.writer: SegmentedMcapWriter | None = None
-        self.recorder = None
-        self.log: StepLog | None = None
-        self.rows = 0
-        self._stopped = False
-
-    @property
-    def messages(self) -> int:
-        return self.writer.messages if self.writer else 0
-
-    # recording
-    def open_recording(self, info: dict[str, Any]) -> None:
-        if not self.node.config.record:
-            return
-        from scan_ros.recording.ros_recorder import TopicRecorder
-        self.writer = SegmentedMcapWriter(self.run_dir, metadata={
-            'protocol': info['protocol'], 'rig': info['rig'], 'started_utc': info['started_utc']})
-        self.writer.start_segment('prepare')
-        self.recorder = TopicRecorder(self.node, self.writer, rescan_period_s=0.5,
-                                      callback_group=self.node.recording_group)
-        self.recorder.scan()
-
-    def close_recording(self) -> Path | None:
-        if self.log is not None:
-            self.log.close()
-        if self.recorder is not None:
-            self.recorder.stop()
-        if self.writer is not None:
-            return self.writer.close(merge=True)
-        return None
-
-    # RigIO
-    def now(self) -> float:
-        return _now_s()
-
-    def wait(self, seconds: float) -> None:
-        if self.node._abort.wait(seconds):
-            raise ExperimentAbortedError()
-
-    def snapshot(self) -> Snapshot:
-        return self.node.latest.snapshot()
-
-    def set_tensions(self, setpoints_n: dict[str, float]) -> None:
-        self.node.publish_setpoints(setpoints_n)
-
-    def apply_tip_force(self, step: Step) -> None:
-        node = self.node
-        if node.config.rig == 'sim':
-            node.publish_tip_force(step.tip_force_n, sim=True)
-            return
-        if not step.prompt:
-            node.publish_tip_force(step.tip_force_n, sim=False)
-            return
-        node._confirm.clear()
-        node.publish_prompt(step.prompt)
-        node.get_logger().info(f'operator: {step.prompt} Then call experiment/confirm.')
-        timeout = node.config.confirm_timeout_s
-        start = time.monotonic()
-        while not node._confirm.wait(0.1):
-            if timeout > 0 and time.monotonic() - start > timeout:
-                raise TimeoutError(f'the operator did not confirm "{step.label}" within '
-                                   f'{timeout:.0f} s')
-        if node._abort.is_set():
-            raise ExperimentAbortedError()
-        node.publish_prompt('')
-        node.publish_tip_force(step.tip_force_n, sim=False)
-
-    def step_started(self, step: Step) -> None:
-        if self.writer is not None:
-            self.writer.start_segment(f'step{step.index + 1:03d}_{step.label}',
-                                      {'step': str(step.index + 1), 'label': step.label})
-        if self.recorder is not None:
-            self.recorder.scan()
-
-    def step_finished(self, step: Step, record: dict[str, Any]) -> None:
-        if self.log is None:
-            columns = [k for k, v in record.items()
-                       if not isinstance(v, (list, tuple, dict, np.ndarray)) and v is not None]
-            self.log = StepLog(self.run_dir, columns)
-        self.log.append(record)
-        self.rows += 1
-        if not record['settled']:
-            self.node.unsettled_steps += 1
-            self.node.get_logger().warning(
-                f'step {step.index + 1} ({step.label}) did not settle within '
-                f'{self.node.settle_config.settle_timeout_s:.1f} s; recorded anyway')
-
-    def progress(self, progress: Progress) -> None:
-        self.node._set_progress(progress)
-        if progress.state in ('running', 'finished'):
-            self.node.get_logger().info(progress.line())
-
-    def wait_ready(self) -> None:
-        """Wait until tensions (and the tracked tip when required) arrive."""
-        node = self.node
-        need_tip = node.settle_config.require_tip
-        deadline = time.monotonic() + node.config.ready_timeout_s
-        while True:
-            snap = self.snapshot()
-            missing = []
-            if snap.tension_stamp_s is None or not all(
-                    c in snap.tensions_n for c in names.CABLE_NAMES):
-                missing.append(f'{names.TENSION} (is tension_node running?)')
-            if need_tip and snap.tip_stamp_s is None:
-                missing.append(f'{names.CAMERA_TIP} (is camera_node running?)')
-            if not missing:
-                return
-            if time.monotonic() > deadline:
-                raise TimeoutError(f'no {" and no ".join(missing)} within '
-                                   f'{node.config.ready_timeout_s:.0f} s')
-            self.wait(0.05)
-
-    def _call(self, client, request, what: str) -> bool:
-        node = self.node
-        timeout = node.config.service_timeout_s
-        if not client.wait_for_service(timeout_sec=min(timeout, 1.0)):
-            node.get_logger().warning(f'{what}: service {client.srv_name} not available')
-            return False
-        future = client.call_async(request)
-        done = threading.Event()
-        future.add_done_callback(lambda _f: done.set())
-        if not done.wait(timeout):
-            node.get_logger().warning(f'{what}: no answer within {timeout:.1f} s')
-            return False
-        result = future.result()
-        ok = bool(getattr(result, 'success', False))
-        if not ok:
-            node.get_logger().warning(f'{what}: {getattr(result, "message", "refused")}')
-        return ok
-
-    def call_torque(self, enabled: bool) -> bool:
-        return self._call(self.node._torque, SetBool.Request(data=enabled),
-                          f'torque {"on" if enabled else "off"}')
-
-    def safe_stop(self) -> None:
-        if self._stopped:
-            return
-        self._stopped = True
-        node = self.node
-        if self.writer is not None:
-            try:
-                self.writer.start_segment('safe_stop')
-            except Exception:  # noqa: BLE001 - the recording may be closed already
-                pass
-        zero = {c: 0.0 for c in names.CABLE_NAMES}
-        node.publish_setpoints(zero, hold=False)
-        node.publish_tip_force((0.0, 0.0, 0.0), sim=node.config.rig == 'sim')
-        if node.config.rig == 'bench':
-            node.publish_prompt('Run over: remove the load from the tip.')
-        released = self._call(node._release, Trigger.Request(), 'release cables')
-        torque_off = self._call(node._torque, SetBool.Request(data=False), 'torque off')
-        if released and torque_off:
-            node.get_logger().info('rig left safe: setpoints 0, cables released, torque off')
-        else:
-            node.get_logger().warning(
-                'setpoints 0 sent, but servo_node did not confirm the release and torque off '
-                '(its own shutdown turns torque off when it exits)')
 
 
 def _raise_interrupt(signum, frame):  # SIGTERM from launch -> the same path as Ctrl-C
