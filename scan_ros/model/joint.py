@@ -30,6 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from scan_ros.model.beam import (
+    PC,
+    QC,
+    UC,
+    VC,
+    G,
     bcm_loads,
     elliptical_inertia,
     peak_bending_strain,
@@ -217,3 +222,160 @@ def solve_joint(g: JointGeometry, load: np.ndarray, initial: np.ndarray | None =
         if np.max(np.abs(step)) < tol:
             break
     return pose
+
+
+
+
+class JointBatch:
+    """:func:`joint_equilibrium` of the manipulator's n identical joints, fused for the solver.
+
+    The same equations (BCM Eqs. 1-2 per beam, the link's equilibrium about C), written for
+    the whole chain at once so that each step is one numpy operation on same-shaped arrays
+    or one tiny matrix product: at this size numpy's per-call cost, not arithmetic, is what
+    a solve spends its time on (and larger sparse matrix products are memory-bound).
+    The beams are laid out flat, element e = 2 j + k for beam k of joint j. The solver's
+    unknowns are ordered x = (da_0, db_0, da_1, db_1, ..., theta_0, ..., theta_{n-1}) and
+    the loads come back in the same order (force a, b per joint, then the moments).
+    Planar vectors are complex numbers a + i b (a axial, b lateral), so turning by theta is
+    a product with e^(i theta).
+    """
+
+    def __init__(self, g: JointGeometry, n: int) -> None:
+        self.geometry = g
+        self.n = n
+        m = 2 * n
+        self.m = m
+        e = g.axis[:, 0] + 1j * g.axis[:, 1]
+        w = np.conj(e) / g.length                    # world vector -> (dx + i dy) per length
+        att = g.attach[:, 0] + 1j * g.attach[:, 1]   # A_k0 - C0
+        off = (g.c0[0] - g.base[:, 0]) + 1j * (g.c0[1] - g.base[:, 1])
+        sf = g.bending_stiffness / g.length ** 2
+        sm = g.bending_stiffness / g.length
+        fd = sf * e                                  # (p + i f) -> link force [N]
+        tile = np.tile
+        self.joint_of_beam = np.repeat(np.arange(n), 2)
+        self.attach = tile(att, n)
+        self.to_beam = tile(w, n)
+        self.offset = tile(off, n)
+        self.force_dir = tile(fd, n)
+        self.sm = tile(sm, n)
+        # BCM (Eqs. 1, 2, 4): (q^T U q / 2, q^T V q) from (dy^2, dy a, a^2) and (f, m) from
+        # (dy, a, p dy, p a, p^2 dy, p^2 a)
+        self.quadratic = np.array([[UC[0, 0] / 2, UC[0, 1], UC[1, 1] / 2],
+                                   [VC[0, 0], 2 * VC[0, 1], VC[1, 1]]])
+        self.moments = np.array([[G[0, 0], G[0, 1], PC[0, 0], PC[0, 1], QC[0, 0], QC[0, 1]],
+                                 [G[0, 1], G[1, 1], PC[0, 1], PC[1, 1], QC[0, 1], QC[1, 1]]])
+        self.inv_d = tile(g.inv_d, n)
+        self.axial = tile(sf / g.axial_stiffness, n)   # p -> P / (E A)
+        self.half_t_over_l = tile(0.5 * g.t_over_l, n)
+        # Jacobian constants: (U q, V q) from (dy, a); k00, k01, k11 and dK/dp from (1, p, p^2)
+        self.uv = np.array([[UC[0, 0], UC[0, 1]], [UC[0, 1], UC[1, 1]],
+                            [VC[0, 0], VC[0, 1]], [VC[0, 1], VC[1, 1]]])
+        self.stiffness = np.array([[G[0, 0], PC[0, 0], QC[0, 0]], [G[0, 1], PC[0, 1], QC[0, 1]],
+                                   [G[1, 1], PC[1, 1], QC[1, 1]],
+                                   [PC[0, 0], 2 * QC[0, 0], 0.0], [PC[0, 1], 2 * QC[0, 1], 0.0],
+                                   [PC[1, 1], 2 * QC[1, 1], 0.0]])
+        # per-beam d(dx, dy, a)/d(da, db, theta) (column theta varies with the turn) and
+        # d(Fa, Fb, M)/d(p, f, m) (row M's first two columns vary with the arm)
+        wt, fdt, smt = self.to_beam, self.force_dir, self.sm
+        d_kin = np.zeros((m, 3, 3))
+        d_kin[:, 0, 0], d_kin[:, 0, 1] = wt.real, -wt.imag
+        d_kin[:, 1, 0], d_kin[:, 1, 1] = wt.imag, wt.real
+        d_kin[:, 2, 2] = 1.0
+        self._d_kin = d_kin
+        d_out = np.zeros((m, 3, 3))
+        d_out[:, 0, 0], d_out[:, 0, 1] = fdt.real, -fdt.imag
+        d_out[:, 1, 0], d_out[:, 1, 1] = fdt.imag, fdt.real
+        d_out[:, 2, 2] = smt
+        self._d_out = d_out
+        self._iw = 1j * wt
+        self._fd = fdt
+        self._k_rows = np.array([[0, 1], [1, 2]])     # K = [[k00, k01], [k01, k11]]
+
+    def evaluate(self, shift: np.ndarray, turn: np.ndarray, theta: np.ndarray,
+                 out: np.ndarray):
+        """Link loads of the beams for link shifts ``shift`` = da + i db, ``turn`` = e^(i theta)
+        and angles ``theta`` (each (n,)), written to ``out`` (3n,) in the solver's order.
+
+        Returns ``work``, what :meth:`jacobian` and :meth:`strain` need.
+        """
+        n, m = self.n, self.m
+        jb = self.joint_of_beam
+        rho = turn[jb] * self.attach                  # attachment turned with the link
+        q = (rho + (shift[jb] + self.offset)) * self.to_beam   # 1 + dx + i dy
+        da = np.empty((2, m))                         # (dy, a) of every beam
+        da[0] = q.imag
+        da[1] = theta[jb]
+        dy, a = da
+        sq = np.empty((3, m))
+        np.multiply(dy, dy, out=sq[0])
+        np.multiply(dy, a, out=sq[1])
+        np.multiply(a, a, out=sq[2])
+        quad = self.quadratic @ sq                    # (q^T U q / 2, q^T V q)
+        den = self.inv_d - quad[1]
+        pf = np.empty(m, dtype=complex)               # p + i f
+        p = pf.real
+        np.divide(q.real + (quad[0] - 1.0), den, out=p)
+        pp = p * p
+        poly = np.empty((6, m))
+        poly[:2] = da
+        np.multiply(p, dy, out=poly[2])
+        np.multiply(p, a, out=poly[3])
+        np.multiply(pp, dy, out=poly[4])
+        np.multiply(pp, a, out=poly[5])
+        fm = self.moments @ poly                      # f, m
+        pf.imag = fm[0]
+        force = pf * self.force_dir
+        moment = self.sm * fm[1] + (rho.conj() * force).imag
+        force2 = force.reshape(n, 2)
+        moment2 = moment.reshape(n, 2)
+        np.add(force2[:, 0], force2[:, 1], out=out[:2 * n].view(complex))
+        np.add(moment2[:, 0], moment2[:, 1], out=out[2 * n:])
+        return rho, da, den, pf, pp, fm, force
+
+    def jacobian(self, work) -> np.ndarray:
+        """(n, 3, 3) d(link force a, b, moment)/d(da, db, theta) of every joint.
+
+        Per beam the chain rule d(Fa, Fb, M)/d(p, f, m) . d(p, f, m)/d(dx, dy, a) .
+        d(dx, dy, a)/d(da, db, theta) as two batched 3x3 products, plus the turn of the
+        moment arm of the beam force.
+        """
+        rho, da, den, pf, pp, fm, force = work
+        m = self.m
+        p = pf.real
+        p_x = 1.0 / den
+        uv = self.uv @ da                             # U q, V q
+        p2 = p + p
+        powers = np.empty((3, m))
+        powers[0] = 1.0
+        powers[1] = p
+        powers[2] = pp
+        k = self.stiffness @ powers                   # k00, k01, k11, dk00/dp, dk01/dp, dk11/dp
+        # rows of d(p, f, m)/d(dx, dy, a): dp/d(.) times (1, df/dp, dm/dp), plus K for f, m
+        bcm = np.empty((3, 3, m))
+        dp = bcm[0]
+        dp[0] = p_x
+        np.multiply(uv[:2] + p2 * uv[2:], p_x, out=dp[1:])
+        np.multiply(k[3] * da[0] + k[4] * da[1], dp, out=bcm[1])
+        np.multiply(k[4] * da[0] + k[5] * da[1], dp, out=bcm[2])
+        bcm[1:, 1:] += k[self._k_rows]
+        d_kin = self._d_kin.copy()
+        turned = self._iw * rho                       # d(dx + i dy)/dtheta
+        d_kin[:, 0, 2] = turned.real
+        d_kin[:, 1, 2] = turned.imag
+        d_out = self._d_out.copy()
+        lever = rho.conj() * self._fd
+        d_out[:, 2, 0] = lever.imag
+        d_out[:, 2, 1] = lever.real
+        jac = d_out @ (bcm.transpose(2, 0, 1) @ d_kin)
+        jac[:, 2, 2] -= (rho.conj() * force).real
+        jac = jac.reshape(self.n, 2, 3, 3)
+        return jac[:, 0] + jac[:, 1]
+
+    def strain(self, work) -> np.ndarray:
+        """Peak strain per joint (n,), as :func:`joint_strain`."""
+        da, p = work[1], work[3].real
+        six_dy = 6.0 * da[0]
+        bending = np.maximum(np.abs(six_dy - 2.0 * da[1]), np.abs(4.0 * da[1] - six_dy))
+        total = (self.half_t_over_l * bending + np.abs(p) * self.axial).reshape(-1, 2)
+        return np.maximum(total[:, 0], total[:, 1])

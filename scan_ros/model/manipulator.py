@@ -15,32 +15,100 @@ Paper Section II-C, generalised as documented in :mod:`scan_ros.model`:
   with psi the angle between the chords (the paper's theta_i + theta_{i+1}, and theta_0 of
   Eq. 16 at the base) taken from the deformed geometry, and s = +1 while the cable is
   pulled (the paper's eta = 1), -1 while it is released. Eq. 14's index range should read
-  i = 1 ... (n-1)/2 and mu_i in Eq. 15 is mu.
+  i = 1 ... (n-1)/2 and mu_i in Eq. 15 is mu. (Evaluated as the identical
+  (1 + cos psi - s mu |sin psi|) / (1 + cos psi + s mu |sin psi|), which needs no angle.)
 * Segment loads (Eq. 17, generalised): the load on joint j is that of everything distal to
   it: each cable's tension along the chord crossing the joint, applied on that chord's line,
   plus the external tip force (constant direction, e.g. the stiffness test's stage) and tip
   moment, all carried through the deformed chain. Eq. 17 is this load at small angles.
 
 The equilibrium of all joints is solved together by Newton's method on the 3n pose
-unknowns. The Jacobian is exact for the beams and for the tip force; the cable loads are
-treated as follower loads (their moment about a joint barely depends on the shape), which
-keeps Newton fast and convergent; the residual itself is exact.
+unknowns (da, db, theta per joint) with the exact Jacobian: the beams (BCM), the chords'
+geometry (a joint moving the chord that crosses it), the knot friction (a joint moving
+changes the wrap angles and so every tension distal of it) and the tip force on the
+deformed chain. The cable and tip loads are linear in the tensions and the tip load at a
+fixed shape, which the solver uses twice: the first Newton step from the straight shape
+is assembled from matrices precomputed at construction (no evaluation needed), and a warm
+start predicts the residual of the new loads at the previous shape exactly, so its first
+step is free too. Near the solution the solver takes chord steps (the last factorised
+Jacobian) while they contract fast and refactorises when they do not.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgetrf as _getrf
+from scipy.linalg.lapack import dgetrs as _getrs
 
-from scan_ros.model.joint import joint_equilibrium, joint_geometry, joint_strain
+from scan_ros.model.joint import JointBatch, joint_geometry
 from scan_ros.model.parameters import ManipulatorParameters
 from scan_ros.model.shape import Shape
 
 
 class SolveError(RuntimeError):
     """The static solve did not converge (one-line message with the load case)."""
+
+
+class _Loads:
+    """One load case in the solver's form (plain tuples for the bookkeeping, arrays for the
+    evaluation)."""
+
+    __slots__ = ('tensions', 'sliding', 'force', 'moment', 'vector', 'tension_col',
+                 'smu_full', 'minus_2smu', 'tip_force')
+
+    def __init__(self, tensions: tuple, sliding: tuple, force: complex, moment: float,
+                 friction: tuple) -> None:
+        self.tensions = tensions        # (cables,) [N]
+        self.sliding = sliding          # (cables,) +1 pulled, -1 released
+        self.force = force              # tip force, axial + i lateral (scan_base z + i x)
+        self.moment = moment            # tip moment about +y
+        self.vector = (*tensions, force.real, force.imag, moment)
+        self.tension_col = np.array(tensions)[:, None]
+        self.smu_full, self.minus_2smu = friction   # (cables, segments) s mu and -2 s mu
+        self.tip_force = (force.imag, 0.0, force.real)   # as given, fy set by _loads
+
+    def tip_moment(self, tip: complex) -> float:
+        """Moment of the tip load about the origin."""
+        return (tip.conjugate() * self.force).imag + self.moment
+
+
+class _Evaluation:
+    """Residual at one pose plus the intermediates the Jacobian and the output reuse."""
+
+    __slots__ = ('x', 'loads', 'res', 'worst', 'z', 'z_conj', 'origin', 'centre', 'guides',
+                 'length', 'u', 'u_conj', 'rel', 'one_cos', 'num', 'den', 'segu',
+                 'chord_force', 'chord_moment', 'beam')
+
+
+class _Inverse:
+    """LU factors of a Jacobian, for Newton and chord steps."""
+
+    __slots__ = ('lu', 'piv', 'angles')
+
+    def __init__(self, jacobian: np.ndarray, angles: np.ndarray) -> None:
+        self.lu, self.piv, _ = _getrf(jacobian, overwrite_a=True)
+        self.angles = angles                      # joint angles it was computed at
+
+    def step(self, res: np.ndarray) -> np.ndarray:
+        return _getrs(self.lu, self.piv, res)[0]
+
+
+@dataclass
+class _State:
+    """What a Shape carries for the next warm start (Shape.solver_state)."""
+
+    token: object           # the model that made it
+    ev: _Evaluation         # the converged evaluation
+    inverse: _Inverse       # LU of a recent Jacobian
+    poses: np.ndarray       # (k, 3n) recent solutions on the same friction, newest first
+    path: tuple             # their load vectors
+
+
+PATH_POINTS = 4     # solutions a warm start extrapolates from (cubic)
 
 
 class ScanModel:
@@ -50,256 +118,372 @@ class ScanModel:
     # 0.2 um at the tip; 1e-5 N moves a link centre by well under a nanometre.
     force_tol_n = 1e-5
     moment_tol_nm = 1e-8
-    newton_above = 1e4       # full Newton steps while the residual is this many tolerances
-    max_iterations = 60
+    max_iterations = 60          # residual evaluations before giving up
     max_angle_step_rad = 0.25
+    chord_contraction = 0.1      # keep a factorised Jacobian while steps shrink this fast
+    refactor_drift_rad = 0.01    # refactorise at a solution this far from the Jacobian's pose
+    extrapolation_limit = 1e3    # a worse extrapolated guess is dropped for a Newton step
 
     def __init__(self, params: ManipulatorParameters) -> None:
         self.params = params
         self.geometry = joint_geometry(params)
         n = params.sections
         self.n = n
-        knots = params.knot_disks                    # 1-based disks with a guide point
-        self._knot_index = np.array(knots) - 1       # 0-based joint whose disk holds it
-        lower = [0] + knots[:-1]                     # chord c spans joints lower+1 .. knots[c]
-        chord_of_joint = np.zeros(n, dtype=int)
+        self._joints = JointBatch(self.geometry, n)
+        self._token = object()
+        self._setup_kinematics(params)
+        self._setup_cables(params)
+        self._setup_jacobian()
+        self._setup_straight()
+        self._straight = self.solve(0.0, 0.0)
+        self.straight_cable_lengths_m = self._straight.cable_lengths_m.copy()
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_kinematics(self, p: ManipulatorParameters) -> None:
+        """Constants of the solver's layout x = (da_0, db_0, ..., da_n-1, db_n-1, theta...)."""
+        n = self.n
+        self._scale = np.concatenate([np.full(2 * n, 1.0 / self.force_tol_n),
+                                      np.full(n, 1.0 / self.moment_tol_nm)])
+        # position in x (and in the residual) of (joint, component a / b / theta)
+        j = np.arange(n)
+        self._index = np.stack([2 * j, 2 * j + 1, 2 * n + j], axis=1)
+        self._phi = np.zeros((n + 1, 3 * n))               # phi_j = theta_0 + ... + theta_j
+        self._phi[1:, 2 * n:] = np.tril(np.ones((n, n)))
+        self._chain = np.tril(np.ones((n + 1, n)), k=-1)   # origins = sums of the steps
+        self._origin0 = np.zeros((n + 1, 2))
+        self._origin0[:, 0] = p.base_height_m
+        self._hb = np.full(n, p.backbone_height_m + 0j)
+        self._hd = np.full(n, p.disk_height_m + 0j)
+        frame = np.zeros((n + 1, 16))
+        frame[:, 5] = frame[:, 15] = 1.0
+        self._frame_template = frame
+
+    def _setup_cables(self, p: ManipulatorParameters) -> None:
+        n = self.n
+        knots = p.knot_disks                           # 1-based disks with a guide point
+        lower = [0] + knots[:-1]                       # chord c spans joints lower+1 .. knots[c]
+        chord_of_joint = np.zeros(n, dtype=np.intp)
         for c, (lo, hi) in enumerate(zip(lower, knots, strict=True)):
             chord_of_joint[lo:hi] = c
         self._chord_of_joint = chord_of_joint
-        self.n_segments = len(knots)
-        self._sides = np.array(params.cables, dtype=float)
-        lower_j = np.array(lower)                     # 0-based first joint of each chord
-        last_j = np.array(knots) - 1
-        # per chord: the joints it spans (first, and last when different, else -1)
-        self._span_pairs = (lower_j, np.where(last_j != lower_j, last_j, -1))
-        self._idx = np.arange(n)
-        self._block_rows = 3 * self._idx[:, None, None] + np.arange(3)[None, :, None] \
-            + np.zeros((1, 1, 3), dtype=int)
-        self._upper = np.triu(np.ones((n, n)))
+        self._chord_top = chord_of_joint + 1           # guide index of each chord's top
+        self.n_segments = s = len(knots)
+        self._sides = np.array(p.cables, dtype=float)
+        cables = self._n_cables = len(self._sides)
+        knot = np.array(knots) - 1                     # 0-based joint whose disk holds it
+        self._knot_joint = np.tile(knot, (cables, 1))
+        self._knot_frame = self._knot_joint + 1
+        off = self._sides * p.cable_radius_m
+        self._guide_offset = np.repeat((0.5 * p.disk_height_m + 1j * off)[:, None], s, axis=1)
+        guides = np.empty((cables, s + 1), dtype=complex)
+        guides[:, 0] = p.base_height_m + 1j * off      # the cable's exit from the base
+        self._guide_template = guides
+        self._friction_cache: dict = {}
+        # pairs (j, k) of joints spanned by the same chord: joint k moves the chord loading j
+        jv, kv = [], []
+        for lo, hi in zip(lower, knots, strict=True):
+            for j in range(lo, hi):
+                for k in range(lo, hi):
+                    jv.append(j)
+                    kv.append(k)
+        self._pair_j = np.array(jv, dtype=np.intp)
+        self._pair_k = np.array(kv, dtype=np.intp)
+        before = (self._pair_k < self._pair_j).astype(float)
+        after = (self._pair_k > self._pair_j).astype(float)
+        self._pair_after = after
+        # the point whose offset to the chord top gives the moment change of a turn of k
+        self._pair_ref = np.where(self._pair_k < self._pair_j, self._pair_j, self._pair_k)
+        pairs = len(jv)
+        self._pair_self = np.flatnonzero(self._pair_j == self._pair_k)   # (j, j) of each j
+        coef = np.zeros((pairs, 3, cables + 2))       # slots: cables, frame turn, arm
+        coef[:, 2, cables + 1] = 1.0
+        self._coef_template = coef
+        slots = np.zeros((pairs, cables + 2, 3))
+        slots[:, cables, 2] = before
+        self._slot_template = slots
+        self._dlog_template = np.zeros((cables, s + 1))   # no wrap beyond the anchor
+
+    def _setup_jacobian(self) -> None:
+        n = self.n
+        m = 3 * n
+        index = self._index
+        self._diag_index = (index[:, :, None] * m + index[:, None, :]).ravel()
+        pj, pk = self._pair_j, self._pair_k
+        self._pair_index = (index[pj][:, :, None] * m + index[pk][:, None, :]).ravel()
+        c = self._chord_of_joint
+        # flat gather indices (fancy indexing along axis 1 is slow and not C-ordered)
+        cab = np.arange(self._n_cables)[:, None]
+        segs = self.n_segments
+        self._g_chord = cab * segs + c[None, :]             # (cables, segments) -> per joint
+        self._g_foot = cab * (segs + 1) + c[None, :]        # (cables, guides) -> chord foot
+        self._g_top = cab * (segs + 1) + c[None, :] + 1     # (cables, guides) -> chord top
+        self._g_pj = cab * n + pj[None, :]                  # (cables, n) -> per pair
+        self._g_pk = cab * n + pk[None, :]
+        self._g_ref = cab * n + self._pair_ref[None, :]
+        self._g_rows = cab[:, :, None] * m + index[pj].T[None]   # rows of joint j's loads
+        order = index.ravel()                         # (joint, component) -> solver order
+        # tension of the segment loading joint j changes with the wrap angles at the two
+        # ends of the chord crossing joint k: both change it when c(j) > c(k), the lower
+        # one when c(j) = c(k)
+        beyond = np.zeros((m, m))                     # minus [c(j) > c(k)]
+        beyond[np.ix_(order, order)] = -np.kron((c[:, None] > c[None, :]).astype(float),
+                                                np.ones((3, 3)))
+        self._beyond = beyond
         self._lower = np.tril(np.ones((n, n)), k=-1)
-        self._scale = np.array([1.0 / self.force_tol_n, 1.0 / self.force_tol_n,
-                                1.0 / self.moment_tol_nm])
-        self._straight = self.solve(0.0, 0.0)
-        self._straight_inverse = self._straight.solver_state
-        self.straight_cable_lengths_m = self._straight.cable_lengths_m.copy()
+        self._upper_incl = np.triu(np.ones((n, n)))
+        self._upper = np.triu(np.ones((n, n)), k=1)
 
-    # ------------------------------------------------------------------ kinematics
-    def _kinematics(self, pose: np.ndarray):
-        """World (a, b) of every joint: base origins O, link centres C, cumulative angles."""
-        p = self.params
-        g = self.geometry
-        theta = pose[:, 2]
-        phi = np.cumsum(theta)
-        phi_before = phi - theta
-        cb, sb = np.cos(phi_before), np.sin(phi_before)
-        ca, sa = np.cos(phi), np.sin(phi)
-        la = g.c0[0] + pose[:, 0]
-        lb = g.c0[1] + pose[:, 1]
-        to_c_a = cb * la - sb * lb
-        to_c_b = sb * la + cb * lb
-        step_a = to_c_a + ca * g.disk_height
-        step_b = to_c_b + sa * g.disk_height
-        origin_a = np.concatenate(([p.base_height_m], p.base_height_m + np.cumsum(step_a)))
-        origin_b = np.concatenate(([0.0], np.cumsum(step_b)))
-        centre_a = origin_a[:-1] + to_c_a
-        centre_b = origin_b[:-1] + to_c_b
-        return origin_a, origin_b, centre_a, centre_b, phi, phi_before, (ca, sa, cb, sb)
+    def _setup_straight(self) -> None:
+        """Residual and Jacobian of the straight shape per unit load (both are linear)."""
+        m = 3 * self.n
+        x0 = np.zeros(m)
+        base = []
+        cables = self._n_cables
+        for q in range(-1, cables + 3):
+            tensions = [0.0] * cables
+            force, moment = 0j, 0.0
+            if 0 <= q < cables:
+                tensions[q] = 1.0
+            elif q == cables:
+                force = 1.0 + 0j
+            elif q == cables + 1:
+                force = 1j
+            elif q == cables + 2:
+                moment = 1.0
+            ev = self._evaluate(x0, _Loads(tuple(tensions), (1.0,) * cables, force, moment,
+                                           self._friction((1.0,) * cables)))
+            base.append((ev.res, self._jacobian(ev)))
+        res0, jac0 = base[0]
+        self._straight_res = [res0] + [r - res0 for r, _ in base[1:]]
+        self._straight_jac = [jac0] + [jm - jac0 for _, jm in base[1:]]
+        self._straight_inverse = _Inverse(jac0.copy(), x0[2 * self.n:])
 
-    # ------------------------------------------------------------------ loads
-    def _guide_points(self, kin, side: float):
-        """World (a, b) of a cable's guide points: base exit, then its knots (mid-disk)."""
-        p = self.params
-        _, _, centre_a, centre_b, _, _, (ca, sa, _, _) = kin
-        k = self._knot_index
-        half = 0.5 * p.disk_height_m
-        off = side * p.cable_radius_m
-        ga = np.empty(len(k) + 1)
-        gb = np.empty(len(k) + 1)
-        ga[0], gb[0] = p.base_height_m, off
-        ga[1:] = centre_a[k] + ca[k] * half - sa[k] * off
-        gb[1:] = centre_b[k] + sa[k] * half + ca[k] * off
-        return ga, gb
-
-    def _cable_loads(self, kin, tensions: np.ndarray, sliding: np.ndarray, jac_out=None):
-        """World loads of the tensioned cables on every joint's distal body.
-
-        Returns the (n, 3) loads and the (cables, segments) tensions. With ``jac_out`` (an
-        (n, n) array) adds d(moment on joint j)/d(theta_k) of the chord geometry to it.
-        """
-        _, _, centre_a, centre_b, *_ = kin
-        load = np.zeros((self.n, 3))
-        seg_t = np.zeros((len(self._sides), self.n_segments))
-        mu = self.params.friction_coefficient
-        c = self._chord_of_joint
-        for i, side in enumerate(self._sides):
-            t0 = tensions[i]
-            if t0 == 0.0:
-                continue
-            ga, gb = self._guide_points(kin, side)
-            va, vb = ga[1:] - ga[:-1], gb[1:] - gb[:-1]
-            chord_len = np.hypot(va, vb)
-            ua, ub = va / chord_len, vb / chord_len
-            # wrap angle at each guide point but the anchor; the cable leaves the base axially
-            in_a = np.concatenate(([1.0], ua[:-1]))
-            in_b = np.concatenate(([0.0], ub[:-1]))
-            half_psi = 0.5 * np.abs(np.arctan2(in_a * ub - in_b * ua, in_a * ua + in_b * ub))
-            c_h, s_h = np.cos(half_psi), np.sin(half_psi)
-            smu = sliding[i] * mu
-            seg = t0 * np.cumprod((c_h - smu * s_h) / (c_h + smu * s_h))
-            seg_t[i] = seg
-            tj = seg[c]
-            fa = -tj * ua[c]
-            fb = -tj * ub[c]
-            # moment about each link centre of the chord force (its line passes the chord's top)
-            xa = ga[c + 1] - centre_a
-            xb = gb[c + 1] - centre_b
-            load[:, 0] += fa
-            load[:, 1] += fb
-            load[:, 2] += xa * fb - xb * fa
-            if jac_out is not None:
-                self._cable_jacobian(kin, ga, gb, tj, ua, ub, fa, fb, jac_out)
-                signed = np.sign(in_a * ub - in_b * ua)
-                dlogf = (-(s_h + smu * c_h) / (c_h - smu * s_h)
-                         + (s_h - smu * c_h) / (c_h + smu * s_h)) * 0.5
-                self._tension_jacobian(kin, ga, gb, va, vb, chord_len, signed, dlogf,
-                                       fa, fb, xa * fb - xb * fa, jac_out)
-        return load, seg_t
-
-    def _cable_jacobian(self, kin, ga, gb, tj, ua, ub, fa, fb, jac3) -> None:
-        """Add d(local cable load on joint j)/d(pose of joint k) to ``jac3`` (n, 3, n, 3).
-
-        Only the joints k a chord spans change it: turning or shifting a joint upstream of
-        the span moves the chord, the link centre and joint j's frame together. A shift or
-        turn of joint k moves the chord's top G_hi (and C_j when k < j; C_j also moves
-        with joint j's own shift); turning k < j also turns joint j's frame. The tension's own
-        change through the knot angles is left out (it is of order mu).
-        """
-        _, _, centre_a, centre_b, _, _, (_, _, cb, sb) = kin
-        c = self._chord_of_joint
-        j = self._idx
-        hi_a, hi_b = ga[c + 1], gb[c + 1]
-        va, vb = hi_a - ga[c], hi_b - gb[c]
-        length = np.hypot(va, vb)
-        uja, ujb = ua[c], ub[c]
-        # force on joint j in its frame (rotated by -phi_{j-1})
-        floc_a = cb * fa + sb * fb
-        floc_b = -sb * fa + cb * fb
-        for k in self._span_pairs:
-            kk = k[c]
-            valid = kk >= 0
-            kk = np.where(valid, kk, 0)
-            # motion of G_hi and C_j for the three DOF of joint k: (da, db, theta)
-            move_a = np.stack([cb[kk], -sb[kk], -(hi_b - centre_b[kk])])
-            move_b = np.stack([sb[kk], cb[kk], hi_a - centre_a[kk]])
-            before = kk < j
-            same = kk == j
-            cm_a = np.stack([np.where(before | same, cb[kk], 0.0),
-                             np.where(before | same, -sb[kk], 0.0),
-                             np.where(before, -(centre_b - centre_b[kk]), 0.0)])
-            cm_b = np.stack([np.where(before | same, sb[kk], 0.0),
-                             np.where(before | same, cb[kk], 0.0),
-                             np.where(before, centre_a - centre_a[kk], 0.0)])
-            along = uja * move_a + ujb * move_b
-            dfa = -tj * (move_a - uja * along) / length
-            dfb = -tj * (move_b - ujb * along) / length
-            dmom = ((move_a - cm_a) * fb - (move_b - cm_b) * fa
-                    + (hi_a - centre_a) * dfb - (hi_b - centre_b) * dfa)
-            dloc_a = cb * dfa + sb * dfb
-            dloc_b = -sb * dfa + cb * dfb
-            dloc_a[2] += np.where(before, floc_b, 0.0)
-            dloc_b[2] -= np.where(before, floc_a, 0.0)
-            block = np.stack([dloc_a, dloc_b, dmom])   # (row, dof, joint j)
-            jac3[j[valid], :, kk[valid], :] += block[:, :, valid].transpose(2, 0, 1)
-
-    def _tension_jacobian(self, kin, ga, gb, va, vb, chord_len, signed, dlogf, fa, fb, mom,
-                          jac3) -> None:
-        """Add how the knot friction changes the tension when a joint moves (Eqs. 14-15).
-
-        Moving joint k changes the direction of the chord spanning it (beta*) and turns the
-        chords beyond it rigidly, so only the wrap angles at that chord's two ends change:
-        psi(c*) by d beta*, psi(c*+1) by d theta - d beta*. Every segment from c* on scales
-        its tension, and with it its load, by d log T.
-        """
-        _, _, centre_a, centre_b, _, _, (_, _, cb, sb) = kin
+    # ------------------------------------------------------------------ evaluation
+    def _evaluate(self, x: np.ndarray, loads: _Loads) -> _Evaluation:
+        """Residual (beam loads minus external loads, each joint in its base frame) at x."""
         n = self.n
-        cstar = self._chord_of_joint                      # (n,) chord spanning joint k
-        hi_a, hi_b = ga[cstar + 1], gb[cstar + 1]
-        # motion of that chord's top for the DOF (da, db, theta) of joint k: (3, n)
-        move_a = np.stack([cb, -sb, -(hi_b - centre_b)])
-        move_b = np.stack([sb, cb, hi_a - centre_a])
-        dbeta = (va[cstar] * move_b - vb[cstar] * move_a) / chord_len[cstar] ** 2
-        rigid = np.zeros((3, 1))
-        rigid[2] = 1.0
-        n_guides = len(dlogf)
-        first = signed[cstar] * dlogf[cstar] * dbeta                       # psi(c*)
-        nxt = np.minimum(cstar + 1, n_guides - 1)
-        has_next = (cstar + 1) < n_guides
-        second = np.where(has_next, signed[nxt] * dlogf[nxt], 0.0) * (rigid - dbeta)
-        cj = self._chord_of_joint
-        # d log T of the segment loading joint j, for each (j, dof, k)
-        mask1 = (cj[:, None] >= cstar[None, :]).astype(float)
-        mask2 = (cj[:, None] >= cstar[None, :] + 1).astype(float)
-        dlog = mask1[:, None, :] * first[None] + mask2[:, None, :] * second[None]  # (j, 3, k)
-        cbj, sbj = cb, sb
-        local = np.stack([cbj * fa + sbj * fb, -sbj * fa + cbj * fb], axis=1)  # (n, 2)
-        jac3[:, 0, :, :] += local[:, 0, None, None] * dlog.transpose(0, 2, 1)
-        jac3[:, 1, :, :] += local[:, 1, None, None] * dlog.transpose(0, 2, 1)
-        jac3[:, 2, :, :] += mom[:, None, None] * dlog.transpose(0, 2, 1)
-        del n
+        ev = _Evaluation()
+        ev.x = x
+        ev.loads = loads
+        theta = x[2 * n:]
+        shift = x[:2 * n].view(complex)              # da + i db of every joint
+        # kinematics: z = e^(i phi) of the frames (base top, then each disk top)
+        phi = self._phi @ x
+        zz = np.empty(2 * n + 2)
+        np.cos(phi, out=zz[0::2])
+        np.sin(phi, out=zz[1::2])
+        z = zz.view(complex)
+        z_conj = z.conj()
+        to_centre = z[:-1] * (shift + self._hb)
+        step = z[1:] * self._hd + to_centre
+        origin = (self._chain @ step.view(float).reshape(n, 2) + self._origin0).view(complex)
+        origin = origin.reshape(-1)
+        centre = origin[:-1] + to_centre
+        # cables: guide points (base exit, then a knot mid-disk), chords, wrap angles
+        guides = self._guide_template.copy()
+        np.add(centre[self._knot_joint], z[self._knot_frame] * self._guide_offset,
+               out=guides[:, 1:])
+        chord = guides[:, 1:] - guides[:, :-1]
+        length = np.abs(chord)
+        u = chord / length
+        u_conj = u.conj()
+        rel = np.empty_like(u)                        # e^(i psi) at each guide but the anchor
+        rel[:, 0] = u[:, 0]                           # the cable leaves the base axially
+        np.multiply(u[:, 1:], u_conj[:, :-1], out=rel[:, 1:])
+        one_cos = rel.real + 1.0
+        mu_sin = np.abs(rel.imag) * loads.smu_full
+        num = one_cos - mu_sin
+        den = one_cos + mu_sin
+        segu = np.multiply.accumulate(num / den, axis=1)   # tension per newton at the base
+        chord_force = (segu * loads.tension_col) * -u      # on everything distal of the chord
+        chord_moment = (guides[:, 1:].conj() * chord_force).imag   # about the origin
+        c = self._chord_of_joint
+        force = self._sum_cables(chord_force)[c]
+        if loads.force:
+            force += loads.force
+        external = np.empty(3 * n)
+        moment = self._sum_cables(chord_moment)[c]
+        if loads.force or loads.moment:
+            moment += loads.tip_moment(origin[-1])
+        np.subtract(moment, (centre.conj() * force).imag, out=external[2 * n:])
+        np.multiply(z_conj[:-1], force, out=external[:2 * n].view(complex))
+        res = np.empty(3 * n)
+        beam = self._joints.evaluate(shift, z[1:] * z_conj[:-1], theta, res)
+        res -= external
+        ev.res = res
+        ev.worst = float((np.abs(res) * self._scale).max())
+        ev.z, ev.z_conj, ev.origin, ev.centre = z, z_conj, origin, centre
+        ev.guides, ev.length, ev.u, ev.u_conj, ev.rel = guides, length, u, u_conj, rel
+        ev.one_cos, ev.num, ev.den, ev.segu = one_cos, num, den, segu
+        ev.chord_force, ev.chord_moment, ev.beam = chord_force, chord_moment, beam
+        return ev
 
-    def _tip_loads(self, kin, force_ab: np.ndarray, moment: float):
-        origin_a, origin_b, centre_a, centre_b, *_ = kin
-        load = np.empty((self.n, 3))
-        load[:, 0] = force_ab[0]
-        load[:, 1] = force_ab[1]
-        load[:, 2] = ((origin_a[-1] - centre_a) * force_ab[1]
-                      - (origin_b[-1] - centre_b) * force_ab[0] + moment)
-        return load
+    def _sum_cables(self, a: np.ndarray) -> np.ndarray:
+        return a[0] + a[1] if self._n_cables == 2 else a[0].copy()
 
-    def _tip_jacobian(self, kin, force_ab: np.ndarray, big: np.ndarray) -> None:
-        """Subtract the tip force's dependence on every joint angle from ``big``.
+    def _local_loads(self, ev: _Evaluation, chord_force: np.ndarray) -> np.ndarray:
+        """(3n,) joint loads in the solver's order of chord forces (cables, segments)."""
+        n = self.n
+        c = self._chord_of_joint
+        moment = (ev.guides[:, 1:].conj() * chord_force).imag
+        force = self._sum_cables(chord_force)[c]
+        out = np.empty(3 * n)
+        np.multiply(ev.z_conj[:-1], force, out=out[:2 * n].view(complex))
+        np.subtract(self._sum_cables(moment)[c], (ev.centre.conj() * force).imag,
+                    out=out[2 * n:])
+        return out
 
-        Turning joint k swings the tip about C_k: the moment about C_j changes by
-        -(tip - C_k).F for k >= j, and by -(tip - C_j).F for k < j, where joint j's own frame
-        turns too, so the force also turns by -theta_k in it.
+    def _jacobian(self, ev: _Evaluation) -> np.ndarray:
+        """Exact d residual / d x (3n, 3n) at the evaluation's pose.
+
+        Beams: block diagonal. Cables: a joint k moves the chord crossing it (its top), which
+        changes the load on the joints j that chord spans (pairs (j, k) of the same chord),
+        and turns that chord, which changes the wrap angles at its two ends and so, through
+        the knot friction, the tension of every segment from that chord on (dense, below the
+        chord diagonal). Tip force: dense, its arm and the joint frames turn.
         """
         n = self.n
-        idx = self._idx
-        origin_a, origin_b, centre_a, centre_b, *_ = kin
-        dmom = -((origin_a[-1] - centre_a) * force_ab[0] + (origin_b[-1] - centre_b) * force_ab[1])
-        rows_m = 3 * idx[:, None] + 2
-        cols_t = 3 * idx[None, :] + 2
-        big[rows_m, cols_t] -= self._upper * dmom[None, :] + self._lower * dmom[:, None]
-        cb, sb = kin[6][2], kin[6][3]
-        tfa = cb * force_ab[0] + sb * force_ab[1]
-        tfb = -sb * force_ab[0] + cb * force_ab[1]
-        big[3 * idx[:, None], cols_t] -= self._lower * tfb[:, None]
-        big[3 * idx[:, None] + 1, cols_t] += self._lower * tfa[:, None]
-        del n
+        m = 3 * n
+        loads = ev.loads
+        beam = self._joints.jacobian(ev.beam)
+        if not any(loads.tensions):
+            big = np.zeros((m, m))
+            big.reshape(-1)[self._diag_index] = beam.reshape(-1)
+        else:
+            big = self._cable_jacobian(ev, beam)
+        if loads.force:
+            # the tip force on the deformed chain: arms and joint frames turn with the joints
+            tip_local = ev.z_conj[:-1] * loads.force
+            dot = ((ev.origin[-1] - ev.centre).conj() * loads.force).real
+            a, b, t = slice(0, 2 * n, 2), slice(1, 2 * n, 2), slice(2 * n, m)
+            big[a, t] -= self._lower * tip_local.imag[:, None]
+            big[b, t] += self._lower * tip_local.real[:, None]
+            big[t, t] += self._upper_incl * dot[None, :] + self._lower * dot[:, None]
+            big[t, a] -= self._upper * tip_local.imag[None, :]
+            big[t, b] += self._upper * tip_local.real[None, :]
+        return big
+
+    def _cable_jacobian(self, ev: _Evaluation, beam: np.ndarray) -> np.ndarray:
+        """Beam blocks plus the cables' terms (see :meth:`_jacobian`); arrays (cables, ...)."""
+        n = self.n
+        m = 3 * n
+        cables = self._n_cables
+        zc_before = ev.z_conj[:-1]
+        # d(direction of the chord crossing joint k)/d(da_k, db_k, theta_k): (a, b) as the
+        # float view of i conj(u) / |chord| . conj(z_{k-1}), theta from the chord top's arm
+        arm = ev.guides.ravel()[self._g_top] - ev.centre              # chord top - C_k
+        g_chord = self._g_chord
+        dbeta_ab = ((1j * ev.u / ev.length).ravel()[g_chord] * zc_before).view(float)
+        dbeta_t = ((ev.u_conj / ev.length).ravel()[g_chord] * arm).real
+        fk = ev.chord_force.ravel()[g_chord]                           # on joint k's chord
+        # pairs (j, k) of one chord: d(load on j)/d(beta_k) coefficients (pairs, 3, slots)
+        pj, pk = self._pair_j, self._pair_k
+        fp = fk.ravel()[self._g_pj]
+        loc = zc_before[pj] * fp                       # cable force in joint j's frame
+        coef = self._coef_template.copy()
+        coef[:, 0, :cables] = -loc.imag.T
+        coef[:, 1, :cables] = loc.real.T
+        coef[:, 2, :cables] = (arm.ravel()[self._g_pj].conj() * fp).real.T
+        loc_sum = self._sum_cables(loc)                # joint j's frame turns with k < j
+        coef[:, 0, cables] = loc_sum.imag
+        coef[:, 1, cables] = -loc_sum.real
+        slots = self._slot_template.copy()
+        g_pk = self._g_pk
+        slots[:, :cables, :2] = dbeta_ab.reshape(-1, 2)[g_pk].reshape(cables, -1, 2).transpose(
+            1, 0, 2)
+        slots[:, :cables, 2] = dbeta_t.ravel()[g_pk].T
+        turn = zc_before[pk] * self._sum_cables(fp)    # a shift of k > j moves the arm
+        slots[:, cables + 1, 0] = self._pair_after * turn.imag
+        slots[:, cables + 1, 1] = self._pair_after * -turn.real
+        slots[:, cables + 1, 2] = -self._sum_cables((arm.ravel()[self._g_ref].conj() * fp).real)
+        if self.params.friction_coefficient != 0.0:
+            # knot friction (Eqs. 14-15): d log T of each segment by the wrap angle at each
+            # guide; segments beyond chord c(k) see the change at both ends of it, chord c(k)
+            # itself only the one at its foot (a pair term)
+            dlog = self._dlog_template.copy()
+            np.divide(ev.one_cos * ev.loads.minus_2smu * np.sign(ev.rel.imag),
+                      ev.num * ev.den, out=dlog[:, :-1])
+            foot = dlog.ravel()[self._g_foot]
+            top = dlog.ravel()[self._g_top]
+            local = np.empty((cables, m))              # each cable's load on each joint
+            local[:, :2 * n].view(complex)[:] = zc_before * fk
+            local[:, 2 * n:] = ev.chord_moment.ravel()[g_chord] - (ev.centre.conj() * fk).imag
+            both = np.empty((cables, m))
+            step = foot - top
+            both[:, :2 * n] = (step[:, :, None] * dbeta_ab.reshape(cables, n, 2)).reshape(
+                cables, 2 * n)
+            both[:, 2 * n:] = step * dbeta_t + top
+            big = self._beyond * (local.T @ both)
+            coef[:, :, :cables] += (local.ravel()[self._g_rows].transpose(2, 1, 0)
+                                    * foot.ravel()[g_pk].T[:, None, :])
+        else:
+            big = np.zeros((m, m))
+        vals = coef @ slots                            # (pairs, 3, 3) load changes
+        vals[self._pair_self] -= beam
+        big.reshape(-1)[self._pair_index] -= vals.reshape(-1)
+        return big
 
     # ------------------------------------------------------------------ solve
-    def _residual(self, pose, tensions, slide, force_ab, moment, jacobian: bool):
-        kin = self._kinematics(pose)
-        n = self.n
-        cable_jac = np.zeros((n, 3, n, 3)) if jacobian else None
-        world, seg_t = self._cable_loads(kin, tensions, slide, cable_jac)
-        if force_ab[0] != 0.0 or force_ab[1] != 0.0 or moment != 0.0:
-            world += self._tip_loads(kin, force_ab, moment)
-        cb, sb = kin[6][2], kin[6][3]
-        local = np.empty_like(world)
-        local[:, 0] = cb * world[:, 0] + sb * world[:, 1]
-        local[:, 1] = -sb * world[:, 0] + cb * world[:, 1]
-        local[:, 2] = world[:, 2]
-        res, jac, state = joint_equilibrium(self.geometry, pose, local, jacobian=jacobian)
-        big = None
-        if jacobian:
-            big = np.zeros((3 * n, 3 * n))
-            rows = self._block_rows
-            big[rows, rows.transpose(0, 2, 1)] = jac
-            big -= cable_jac.reshape(3 * n, 3 * n)
-            if force_ab[0] != 0.0 or force_ab[1] != 0.0:
-                self._tip_jacobian(kin, force_ab, big)
-        return kin, res, state, seg_t, big
+    def _loads(self, tension_a_n, tension_b_n, tip_force_n, tip_moment_nm, sliding) -> _Loads:
+        cables = self._n_cables
+        tensions = (float(tension_a_n), float(tension_b_n))[:cables]
+        if not all(math.isfinite(t) and t >= 0.0 for t in tensions):
+            raise SolveError(f'cable tensions must be finite and >= 0 N, got {list(tensions)}')
+        try:
+            fx, fy, fz = (float(f) for f in tip_force_n)
+            moment = float(tip_moment_nm)
+            ok = all(math.isfinite(v) for v in (fx, fy, fz, moment))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise SolveError('tip force must be three finite numbers and the moment finite')
+        if isinstance(sliding, (int, float)):
+            slide = (float(sliding),) * cables
+        else:
+            slide = tuple(float(v) for v in np.broadcast_to(np.asarray(sliding, dtype=float),
+                                                            (cables,)))
+        loads = _Loads(tensions, slide, complex(fz, fx), moment, self._friction(slide))
+        loads.tip_force = (fx, fy, fz)
+        return loads
+
+    def _friction(self, sliding: tuple) -> tuple:
+        """(s mu, -2 s mu) at full (cables, segments) shape, cached per sliding direction."""
+        got = self._friction_cache.get(sliding)
+        if got is None:
+            smu = np.repeat(np.array(sliding)[:, None] * self.params.friction_coefficient,
+                            self.n_segments, axis=1)
+            got = self._friction_cache[sliding] = (smu, -2.0 * smu)
+        return got
+
+    def _predicted_residual(self, state: _State, loads: _Loads) -> np.ndarray:
+        """Exact residual of ``loads`` at the state's pose (loads are linear at fixed shape)."""
+        ev = state.ev
+        res = ev.res
+        if loads.tensions != ev.loads.tensions:
+            change = np.array(loads.tensions) - ev.loads.tension_col[:, 0]
+            res = res - self._local_loads(ev, (ev.segu * -change[:, None]) * ev.u)
+        dforce = loads.force - ev.loads.force
+        dmoment = loads.moment - ev.loads.moment
+        if dforce or dmoment:
+            n = self.n
+            tip = np.empty(3 * n)
+            np.multiply(ev.z_conj[:-1], dforce, out=tip[:2 * n].view(complex))
+            tip[2 * n:] = ((ev.origin[-1] - ev.centre).conj() * dforce).imag + dmoment
+            res = res - tip
+        return res
+
+    def _straight_start(self, loads: _Loads):
+        """Residual and LU of the Jacobian of the straight shape under ``loads``."""
+        weights = list(loads.tensions) + [loads.force.real, loads.force.imag, loads.moment]
+        res = self._straight_res[0].copy()
+        jac = None
+        for w, r, jm in zip(weights, self._straight_res[1:], self._straight_jac[1:],
+                            strict=True):
+            if w != 0.0:
+                res += w * r
+                jac = self._straight_jac[0] + w * jm if jac is None else jac + w * jm
+        return res, (self._straight_inverse if jac is None
+                     else _Inverse(jac, self._straight_inverse.angles))
 
     def solve(self, tension_a_n: float = 0.0, tension_b_n: float = 0.0,
               tip_force_n: Sequence[float] = (0.0, 0.0, 0.0), tip_moment_nm: float = 0.0,
@@ -312,85 +496,161 @@ class ScanModel:
         ``sliding``: +1 while the cables are pulled, -1 while released (one value or one per
         cable). ``initial``: a previous Shape to warm-start from (its pose and Jacobian).
         """
-        tensions = np.array([tension_a_n, tension_b_n][:len(self._sides)], dtype=float)
-        if np.any(~np.isfinite(tensions)) or np.any(tensions < 0):
-            raise SolveError(f'cable tensions must be finite and >= 0 N, got {tensions.tolist()}')
-        force = np.asarray(tip_force_n, dtype=float)
-        if force.shape != (3,) or not np.all(np.isfinite(force)) \
-                or not math.isfinite(tip_moment_nm):
-            raise SolveError('tip force must be three finite numbers and the moment finite')
-        force_ab = np.array([force[2], force[0]])
-        slide = np.broadcast_to(np.asarray(sliding, dtype=float), (len(self._sides),))
-        n = self.n
-        inverse = None
-        if initial is not None and initial.joint_angles_rad.shape == (n,):
-            pose = np.column_stack([initial.joint_offsets_m[:, 1], initial.joint_offsets_m[:, 0],
-                                    initial.joint_angles_rad])
-            inverse = initial.solver_state
-        else:
-            pose = np.zeros((n, 3))
-            inverse = getattr(self, '_straight_inverse', None)
-        worst = math.inf
-        fresh = False          # inverse computed at the current pose
-        previous = math.inf
-        last_res = last_step = None
-        for iteration in range(1, self.max_iterations + 1):
-            want_jac = inverse is None or (iteration > 1 and worst > self.newton_above)
-            kin, res, state, seg_t, big = self._residual(
-                pose, tensions, slide, force_ab, tip_moment_nm, jacobian=want_jac)
-            flat = res.reshape(-1)
-            worst = float(np.max(np.abs(res) * self._scale))
-            if not math.isfinite(worst):
-                break
-            if worst <= 1.0:
-                return self._shape(pose, kin, seg_t, state, iteration, worst, inverse)
-            if big is None and last_res is not None and not fresh:
-                # Broyden's update keeps the stored inverse Jacobian in step with the shape
-                dy = flat - last_res
-                h_dy = inverse @ dy
-                denom = float(last_step @ h_dy)
-                if denom != 0.0:
-                    inverse = inverse + np.outer(last_step - h_dy, last_step @ inverse) / denom
-            if big is None and worst > 0.05 * (previous if iteration > 1 else math.inf):
-                kin, res, state, seg_t, big = self._residual(
-                    pose, tensions, slide, force_ab, tip_moment_nm, jacobian=True)
-            if big is not None:
-                inverse = np.linalg.inv(big)
-            fresh = big is not None
-            previous = worst
-            step = -(inverse @ flat)
-            biggest = np.max(np.abs(step[2::3]))
-            if biggest > self.max_angle_step_rad:
-                step *= self.max_angle_step_rad / biggest
-            pose = pose + step.reshape(n, 3)
-            last_res, last_step = flat, step
-        raise SolveError(
-            f'static solve did not converge (tension a {tensions[0]:.3g} N'
-            + (f', b {tensions[1]:.3g} N' if len(tensions) > 1 else '')
-            + f', tip force {force.tolist()} N, residual {worst:.3g} x tolerance)')
+        loads = self._loads(tension_a_n, tension_b_n, tip_force_n, tip_moment_nm, sliding)
+        state = getattr(initial, 'solver_state', None)
+        if not (isinstance(state, _State) and state.token is self._token):
+            state = None
+        evaluations = 0
+        if state is not None:
+            # on a ramp: the extrapolated path, almost always converged at once; a guess
+            # that is far off (a jump in the loads) is dropped for a Newton step
+            guess = self._extrapolated(state, loads)
+            if guess is not None:
+                ev = self._evaluate(guess, loads)
+                evaluations = 1
+                if ev.worst <= self.extrapolation_limit:
+                    return self._iterate(ev, state.inverse, math.inf, evaluations, state)
+        ev, x, res, inverse = self._start(initial, state, loads)
+        evaluations += ev is not None
+        worst = float((np.abs(res) * self._scale).max())
+        if worst <= 1.0:
+            if ev is None:
+                ev = self._evaluate(x, loads)      # the output needs the shape's details
+                evaluations += 1
+            if ev.worst <= 1.0:
+                return self._shape(ev, inverse, evaluations, state)
+            res, worst = ev.res, ev.worst
+        if inverse is None:
+            inverse = _Inverse(self._jacobian(ev), x[2 * self.n:])
+        ev = self._evaluate(x - self._limited(inverse.step(res)), loads)
+        return self._iterate(ev, inverse, worst, evaluations + 1, state)
 
-    def _shape(self, pose, kin, seg_t, state, iterations, worst, inverse) -> Shape:
-        origin_a, origin_b, _, _, phi, _, _ = kin
+    def _start(self, initial: Shape | None, state: _State | None, loads: _Loads) -> tuple:
+        """(evaluation or None, pose, its residual under ``loads``, inverse or None)."""
         n = self.n
-        lengths = np.empty(len(self._sides))
-        for i, side in enumerate(self._sides):
-            ga, gb = self._guide_points(kin, side)
-            lengths[i] = np.hypot(np.diff(ga), np.diff(gb)).sum()
-        frames = np.zeros((n + 1, 4, 4))
-        angles = np.concatenate(([0.0], phi))
-        c, s = np.cos(angles), np.sin(angles)
-        # rotation about +y by phi: z -> (sin phi, 0, cos phi)
-        frames[:, 0, 0] = c
-        frames[:, 0, 2] = s
-        frames[:, 1, 1] = 1.0
-        frames[:, 2, 0] = -s
-        frames[:, 2, 2] = c
-        frames[:, 0, 3] = origin_b
-        frames[:, 2, 3] = origin_a
-        frames[:, 3, 3] = 1.0
+        if state is not None:
+            x = state.ev.x
+            if loads.sliding == state.ev.loads.sliding:
+                return None, x, self._predicted_residual(state, loads), state.inverse
+            ev = self._evaluate(x, loads)
+            return ev, x, ev.res, state.inverse
+        if initial is not None and initial.joint_angles_rad.shape == (n,):
+            x = np.empty(3 * n)
+            x[:2 * n] = np.asarray(initial.joint_offsets_m, dtype=float)[:, ::-1].reshape(-1)
+            x[2 * n:] = initial.joint_angles_rad
+            ev = self._evaluate(x, loads)
+            return ev, x, ev.res, None
+        res, inverse = self._straight_start(loads)
+        return None, np.zeros(3 * n), res, inverse
+
+    def _iterate(self, ev: _Evaluation, inverse: _Inverse, worst: float, evaluations: int,
+                 state: _State | None) -> Shape:
+        """Newton and chord steps from ``ev`` (``worst``: the residual before it)."""
+        fresh = True        # the inverse is the Jacobian's at the start (or stands in for it)
+        while True:
+            ratio = ev.worst / worst
+            worst = ev.worst
+            if worst <= 1.0:
+                return self._shape(ev, inverse, evaluations, state)
+            if evaluations >= self.max_iterations or not math.isfinite(worst):
+                break
+            # chord steps while they contract fast enough, else a fresh Jacobian
+            if ratio <= self.chord_contraction and (fresh or ratio * worst <= 1.0):
+                fresh = False
+            else:
+                inverse = _Inverse(self._jacobian(ev), ev.x[2 * self.n:])
+                fresh = True
+            ev = self._evaluate(ev.x - self._limited(inverse.step(ev.res)), ev.loads)
+            evaluations += 1
+        loads = ev.loads
+        tensions = ', '.join(f'{name} {t:.3g} N'
+                             for name, t in zip('ab', loads.tensions, strict=False))
+        raise SolveError(f'static solve did not converge (tension {tensions}, tip force '
+                         f'{list(loads.tip_force)} N, residual {worst:.3g} x tolerance)')
+
+    def _limited(self, step: np.ndarray) -> np.ndarray:
+        """The step, scaled down so that no joint turns by more than max_angle_step_rad."""
+        biggest = float(np.abs(step[2 * self.n:]).max())
+        if biggest > self.max_angle_step_rad:
+            step *= self.max_angle_step_rad / biggest
+        return step
+
+    @staticmethod
+    def _extrapolated(state: _State, loads: _Loads) -> np.ndarray | None:
+        """Cubic extrapolation of the equilibrium path to ``loads``, or None.
+
+        Needs four recent solutions whose loads lie on one line with the new loads, in order
+        along it, on the same friction direction (a ramp). The path's fourth-order term is
+        then far below the tolerance for steps like 0.05 N, where a Newton step from the last
+        solution leaves its second-order term (about 70 tolerances).
+        """
+        path = state.path
+        if len(path) < PATH_POINTS or loads.sliding != state.ev.loads.sliding:
+            return None
+        l0 = path[0]
+        d = [a - b for a, b in zip(l0, path[1], strict=True)]
+        norm = math.fsum(v * v for v in d)
+        if norm == 0.0:
+            return None
+        tol = 1e-9 * max(1.0, max(abs(v) for v in l0))
+        nodes = []
+        for loads_i in (loads.vector, *path[1:]):
+            rel = [a - b for a, b in zip(loads_i, l0, strict=True)]
+            t = math.fsum(r * v for r, v in zip(rel, d, strict=True)) / norm
+            if max(abs(r - t * v) for r, v in zip(rel, d, strict=True)) > tol:
+                return None
+            nodes.append(t)
+        s = nodes[0]
+        nodes[0] = 0.0                                 # t of the newest solution
+        if not 0.0 < s <= 4.0 or any(b >= a for a, b in zip(nodes[:-1], nodes[1:], strict=True)):
+            return None
+        weights = []
+        for i, ti in enumerate(nodes):
+            w = 1.0
+            for k, tk in enumerate(nodes):
+                if k != i:
+                    w *= (s - tk) / (ti - tk)
+            weights.append(w)
+        return np.array(weights) @ state.poses
+
+    @staticmethod
+    def _path(ev: _Evaluation, inverse: _Inverse, previous: _State | None) -> tuple:
+        """Recent solutions on the current friction direction, newest first, and their loads.
+
+        The pose is the solution improved by one more chord step (free: its residual is
+        known), which keeps the solver's tolerance out of the extrapolation.
+        """
+        point = ev.x - inverse.step(ev.res)
+        vector = ev.loads.vector
+        if previous is None or ev.loads.sliding != previous.ev.loads.sliding:
+            return point[None, :], (vector,)
+        old_poses, old_path = previous.poses, previous.path
+        if old_path and old_path[0] == vector:
+            old_poses, old_path = old_poses[1:], old_path[1:]
+        keep = min(len(old_path), PATH_POINTS - 1)
+        poses = np.empty((keep + 1, point.size))
+        poses[0] = point
+        poses[1:] = old_poses[:keep]
+        return poses, (vector, *old_path[:keep])
+
+    def _shape(self, ev: _Evaluation, inverse: _Inverse, evaluations: int,
+               previous: _State | None) -> Shape:
+        n = self.n
+        if float(np.abs(ev.x[2 * n:] - inverse.angles).max()) > self.refactor_drift_rad:
+            inverse = _Inverse(self._jacobian(ev), ev.x[2 * n:])
+        frames = self._frame_template.copy()
+        z, origin = ev.z, ev.origin
+        frames[:, 0] = frames[:, 10] = z.real   # rotation about +y by phi: z -> (sin, 0, cos)
+        frames[:, 2] = z.imag
+        frames[:, 8] = ev.z_conj.imag
+        frames[:, 3] = origin.imag
+        frames[:, 11] = origin.real
+        x = ev.x
         return Shape(
-            joint_angles_rad=pose[:, 2].copy(),
-            joint_offsets_m=np.column_stack([pose[:, 1], pose[:, 0]]),
-            frames=frames, segment_tensions_n=seg_t,
-            peak_strain=joint_strain(self.geometry, state), cable_lengths_m=lengths,
-            converged=True, iterations=iterations, residual=worst, solver_state=inverse)
+            joint_angles_rad=x[2 * n:].copy(),
+            joint_offsets_m=x[:2 * n].reshape(n, 2)[:, ::-1].copy(),
+            frames=frames.reshape(n + 1, 4, 4),
+            segment_tensions_n=ev.segu * ev.loads.tension_col,
+            peak_strain=self._joints.strain(ev.beam), cable_lengths_m=ev.length.sum(axis=1),
+            converged=True, iterations=evaluations, residual=ev.worst,
+            solver_state=_State(self._token, ev, inverse, *self._path(ev, inverse, previous)))
