@@ -636,7 +636,8 @@ class ScanModel:
     def _shape(self, ev: _Evaluation, inverse: _Inverse, evaluations: int,
                previous: _State | None) -> Shape:
         n = self.n
-        if float(np.abs(ev.x[2 * n:] - inverse.angles).max()) > self.refactor_drift_rad:
+        if inverse is None or float(np.abs(ev.x[2 * n:] - inverse.angles).max()) \
+                > self.refactor_drift_rad:
             inverse = _Inverse(self._jacobian(ev), ev.x[2 * n:])
         frames = self._frame_template.copy()
         z, origin = ev.z, ev.origin
