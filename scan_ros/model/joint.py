@@ -256,7 +256,7 @@ class JointBatch:
         self.joint_of_beam = np.repeat(np.arange(n), 2)
         self.attach = tile(att, n)
         self.to_beam = tile(w, n)
-        self.offset = tile(off, n)
+        self.offset = tile(off - 1.0 / w, n)         # (rho + shift + offset) w = dx + i dy
         self.force_dir = tile(fd, n)
         self.sm = tile(sm, n)
         # BCM (Eqs. 1, 2, 4): (q^T U q / 2, q^T V q) from (dy^2, dy a, a^2) and (f, m) from
@@ -302,7 +302,7 @@ class JointBatch:
         n, m = self.n, self.m
         jb = self.joint_of_beam
         rho = turn[jb] * self.attach                  # attachment turned with the link
-        q = (rho + (shift[jb] + self.offset)) * self.to_beam   # 1 + dx + i dy
+        q = (rho + (shift[jb] + self.offset)) * self.to_beam   # dx + i dy
         da = np.empty((2, m))                         # (dy, a) of every beam
         da[0] = q.imag
         da[1] = theta[jb]
@@ -315,7 +315,7 @@ class JointBatch:
         den = self.inv_d - quad[1]
         pf = np.empty(m, dtype=complex)               # p + i f
         p = pf.real
-        np.divide(q.real + (quad[0] - 1.0), den, out=p)
+        np.divide(q.real + quad[0], den, out=p)
         pp = p * p
         poly = np.empty((6, m))
         poly[:2] = da
