@@ -30,3 +30,53 @@
     reconnect_max_s: 5.0
     stale_after_s: 0.5
 # --- end of tension_node ---
+
+# --- camera_node (owner: camera; docs/interfaces.md "camera_node") ---
+/**/camera_node:
+  ros__parameters:
+    source: v4l2
+    # the MOKOSE UC30's modes are unconfirmed: check v4l2-ctl -d /dev/video0 --list-formats-ext
+    # and watch the camera status for "camera mode differs from the request"
+    device: /dev/video0         # better: /dev/v4l/by-id/usb-...-video-index0
+    width: 1280
+    height: 720
+    fps: 30.0
+    pixel_format: MJPG
+    # write it with camera_calibrate (see docs/interfaces.md) and put its absolute path here;
+    # until then the node captures but reports "no calibration" and publishes no tip
+    calibration_file: ''
+    marker_color: none          # set to the bead's colour if the tip carries one
+    foreground: dark            # the nitinol tube on a light background
+    manipulator_length_m: 0.038
+    base_z_m: 0.005
+    publish_debug_image: false
+# --- end of camera_node ---
+
+# --- servo_node (owner: servos; docs/interfaces.md "servo_node") ---
+/**/servo_node:
+  ros__parameters:
+    backend: dynamixel
+    # Prefer the adapter's stable name: ls /dev/serial/by-id/ (a U2D2 shows up as
+    # usb-FTDI_USB__-__Serial_Converter_<serial>-if00-port0).
+    port: /dev/ttyUSB0
+    baud_rate: 1000000
+    protocol: 1.0               # stock MX-28 firmware; 2.0 after a MX-28(2.0) firmware recovery
+    servo_ids: [1, 2]
+    servo_names: [servo_a, servo_b]
+    cable_names: [cable_a, cable_b]
+    # Measure on the rig: the raw angle (count x 2 pi / 4096) at which each cable is just
+    # slack, and the sign that pulls it in.
+    zero_offsets_rad: [3.141592653589793, 3.141592653589793]
+    directions: [1, 1]
+    return_delay_s: 0.0
+    rate_hz: 200.0
+    spool_radius_m: 0.01
+    position_min_rad: -0.5
+    position_max_rad: 1.5
+    safe_position_rad: 0.0
+    tension_limit_n: 10.0
+    tension_timeout_s: 0.25
+    loaded_tension_n: 0.2
+    require_tension: true
+    torque_on_start: false
+# --- end of servo_node ---

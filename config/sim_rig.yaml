@@ -9,3 +9,45 @@
     channels: [cable_a, cable_b]
     stale_after_s: 0.5
 # --- end of tension_node ---
+
+# --- camera_node (owner: camera; docs/interfaces.md "camera_node") ---
+/**/camera_node:
+  ros__parameters:
+    # in-process the simulated rig passes its shape_source; the camera renders that shape
+    source: sim
+    width: 1280
+    height: 720
+    fps: 30.0
+    marker_color: red           # the sim draws the bead in this colour
+    sim_field_of_view_m: 0.12
+    sim_distance_m: 0.25
+    sim_centre_z_m: 0.019
+    sim_noise_std: 3.0
+    sim_blur_sigma_px: 0.8
+    sim_lighting_variation: 0.05
+    publish_debug_image: false
+# --- end of camera_node ---
+
+# --- servo_node (owner: servos; docs/interfaces.md "servo_node") ---
+/**/servo_node:
+  ros__parameters:
+    # The simulated rig passes its ServoBus to servo_node in its own process. Against the
+    # virtual bench (emulated servos on a pty) use backend: dynamixel and set port to the
+    # bench's link.
+    backend: sim
+    protocol: 1.0
+    servo_ids: [1, 2]
+    servo_names: [servo_a, servo_b]
+    cable_names: [cable_a, cable_b]
+    zero_offsets_rad: [3.141592653589793, 3.141592653589793]
+    directions: [1, 1]
+    rate_hz: 200.0
+    spool_radius_m: 0.01
+    position_min_rad: -0.5
+    position_max_rad: 1.5
+    safe_position_rad: 0.0
+    tension_limit_n: 10.0
+    tension_timeout_s: 0.25
+    require_tension: true
+    torque_on_start: false
+# --- end of servo_node ---
