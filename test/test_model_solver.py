@@ -204,3 +204,22 @@ def test_solve_failure_is_still_a_one_line_error(model):
     with pytest.raises(SolveError, match='did not converge') as info:
         model.solve(200.0, tip_force_n=(0.0, 0.1, 0.0))
     assert '\n' not in str(info.value) and '0.1' in str(info.value)
+
+
+@pytest.mark.parametrize('loads, bend_rad', [
+    # both cables and a compressive tip force: the loaded straight shape is nearly singular,
+    # the exact first Newton step points the wrong way (the beams' own Jacobian is used)
+    ({'tension_a_n': 2.4938084756594447, 'tension_b_n': 1.8716286743079524,
+      'tip_force_n': (0.09720020922997119, -0.16696265987866865, -0.1866919008156302),
+      'tip_moment_nm': -0.0004460211453480604, 'sliding': (-1.0, -1.0)}, 1.6255941874362463),
+    # Newton cycles across the kink of the friction: proportional loading from straight
+    ({'tension_a_n': 4.989893551030308, 'tension_b_n': 0.36340225118191904,
+      'tip_force_n': (-0.13610943545560475, -0.05436380091690396, -0.1768162054773199),
+      'tip_moment_nm': -0.002126934639126851, 'sliding': (-1.0, 1.0)}, 4.455900981847099),
+])
+def test_hard_load_cases_converge_to_the_previous_solvers_equilibrium(loads, bend_rad):
+    """Found by random load cases; the bend is what the solver before the speed work gave."""
+    model = ScanModel(load_parameters().replace(friction_coefficient=0.3))
+    shape = model.solve(**loads)
+    assert shape.residual <= 1.0
+    assert abs(shape.bending_angle_rad - bend_rad) <= 2e-6

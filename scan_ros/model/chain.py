@@ -40,6 +40,12 @@ class Loads:
         # (fx, fy, fz) as given, for messages (the planar model carries fy rigidly)
         self.tip_force = tip_force or (force.imag, 0.0, force.real)
 
+    def scaled(self, factor: float) -> Loads:
+        """The same load case with tensions and tip load times ``factor``."""
+        return Loads(tuple(t * factor for t in self.tensions), self.sliding,
+                     self.force * factor, self.moment * factor,
+                     (self.smu_full, self.minus_2smu), self.tip_force)
+
     def tip_moment(self, tip: complex) -> float:
         """Moment of the tip load about the origin."""
         return (tip.conjugate() * self.force).imag + self.moment
@@ -125,11 +131,12 @@ class Chain:
         self._pair_ref = np.where(self._pair_k < self._pair_j, self._pair_j, self._pair_k)
         pairs = len(jv)
         self._pair_self = np.flatnonzero(self._pair_j == self._pair_k)   # (j, j) of each j
-        coef = np.zeros((pairs, 3, cables + 2))       # slots: cables, frame turn, arm
+        # slots: d beta per cable, frame turn, arm, tension at the chord foot per cable
+        coef = np.zeros((pairs, 3, 2 * cables + 2))
         coef[:, 2, cables + 1] = 1.0
         self._coef_template = coef
-        slots = np.zeros((pairs, cables + 2, 3))
-        slots[:, cables, 2] = before
+        slots = np.zeros((pairs, 2 * cables + 2, 3))
+        slots[:, cables, 2] = -before
         self._slot_template = slots
         self._dlog_template = np.zeros((cables, s + 1))   # no wrap beyond the anchor
 
@@ -276,25 +283,26 @@ class Chain:
         cables = self.n_cables
         zc_before = ev.z_conj[:-1]
         # d(direction of the chord crossing joint k)/d(da_k, db_k, theta_k): (a, b) as the
-        # float view of i conj(u) / |chord| . conj(z_{k-1}), theta from the chord top's arm
+        # float view of i u / |chord| . conj(z_{k-1}), theta from the chord top's arm
         arm = ev.guides.ravel()[self._g_top] - ev.centre              # chord top - C_k
         g_chord = self._g_chord
-        dbeta_ab = ((1j * ev.u / ev.length).ravel()[g_chord] * zc_before).view(float)
-        dbeta_t = ((ev.u_conj / ev.length).ravel()[g_chord] * arm).real
+        u_len = (ev.u / ev.length).ravel()[g_chord]
+        izc = 1j * zc_before
+        dbeta_ab = (u_len * izc).view(float)                           # (cables, 2n)
+        dbeta_t = (u_len.conj() * arm).real
         fk = ev.chord_force.ravel()[g_chord]                           # on joint k's chord
-        # pairs (j, k) of one chord: d(load on j)/d(beta_k) coefficients (pairs, 3, slots)
-        pj, pk = self._pair_j, self._pair_k
+        # pairs (j, k) of one chord: the load on j changes as a bilinear form of coefficients
+        # (pairs, 3 loads, slots) and slots (pairs, slots, 3 dofs); slots per cable: d beta_k;
+        # then joint j's frame turning with k < j, the arm moving with k; then, with
+        # friction, per cable the tension change at the foot of the chord
+        pj, pk, g_pk = self._pair_j, self._pair_k, self._g_pk
         fp = fk.ravel()[self._g_pj]
-        loc = zc_before[pj] * fp                       # cable force in joint j's frame
+        iloc = izc[pj] * fp                            # i (cable force in joint j's frame)
         coef = self._coef_template.copy()
-        coef[:, 0, :cables] = -loc.imag.T
-        coef[:, 1, :cables] = loc.real.T
+        coef[:, :2, :cables] = iloc.view(float).reshape(cables, -1, 2).transpose(1, 2, 0)
         coef[:, 2, :cables] = (arm.ravel()[self._g_pj].conj() * fp).real.T
-        loc_sum = self.sum_cables(loc)                # joint j's frame turns with k < j
-        coef[:, 0, cables] = loc_sum.imag
-        coef[:, 1, cables] = -loc_sum.real
+        coef[:, :2, cables] = self.sum_cables(iloc).view(float).reshape(-1, 2)
         slots = self._slot_template.copy()
-        g_pk = self._g_pk
         slots[:, :cables, :2] = dbeta_ab.reshape(-1, 2)[g_pk].reshape(cables, -1, 2).transpose(
             1, 0, 2)
         slots[:, :cables, 2] = dbeta_t.ravel()[g_pk].T
@@ -304,8 +312,8 @@ class Chain:
         slots[:, cables + 1, 2] = -self.sum_cables((arm.ravel()[self._g_ref].conj() * fp).real)
         if self.params.friction_coefficient != 0.0:
             # knot friction (Eqs. 14-15): d log T of each segment by the wrap angle at each
-            # guide; segments beyond chord c(k) see the change at both ends of it, chord c(k)
-            # itself only the one at its foot (a pair term)
+            # guide; segments beyond chord c(k) see the change at both ends of it (dense),
+            # chord c(k) itself only the one at its foot (pair slots)
             dlog = self._dlog_template.copy()
             np.divide(ev.one_cos * ev.loads.minus_2smu * np.sign(ev.rel.imag),
                       ev.num * ev.den, out=dlog[:, :-1])
@@ -320,8 +328,9 @@ class Chain:
                 cables, 2 * n)
             both[:, 2 * n:] = step * dbeta_t + top
             big = self._beyond * (local.T @ both)
-            coef[:, :, :cables] += (local.ravel()[self._g_rows].transpose(2, 1, 0)
-                                    * foot.ravel()[g_pk].T[:, None, :])
+            at_foot = foot.ravel()[g_pk]
+            coef[:, :, cables + 2:] = local.ravel()[self._g_rows].transpose(2, 1, 0)
+            slots[:, cables + 2:] = slots[:, :cables] * at_foot.T[:, :, None]
         else:
             big = np.zeros((m, m))
         vals = coef @ slots                            # (pairs, 3, 3) load changes

@@ -42,6 +42,13 @@ whatever path the iteration took.
   when they do not; a solution more than 0.01 rad per joint from the pose its Jacobian was
   factorised at gets a fresh one for the next warm start. ``Shape.iterations`` counts the
   residual evaluations.
+* Hard cases. Compressive tip loads can make the loaded straight shape nearly singular, so
+  a first step larger than ``max_angle_step_rad`` is taken with the unloaded beams'
+  Jacobian instead. Newton's method can cycle (across the kink of the friction where a wrap
+  angle changes sign); a solve that does not converge is retried by loading proportionally
+  from the straight shape in steps, and only then raises SolveError. Some loads (a
+  compressive tip force against the cable moment) have several equilibria; a cold solve
+  returns one of them, a warm-started ramp follows its loading path.
 """
 
 from __future__ import annotations
@@ -103,6 +110,7 @@ class ScanModel:
     chord_contraction = 0.1      # keep a factorised Jacobian while steps shrink this fast
     refactor_drift_rad = 0.01    # refactorise at a solution this far from the Jacobian's pose
     extrapolation_limit = 1e3    # a worse extrapolated guess is dropped for a Newton step
+    continuation_budget = 600    # evaluations the proportional-loading fallback may spend
 
     def __init__(self, params: ManipulatorParameters) -> None:
         self.params = params
@@ -208,6 +216,38 @@ class ScanModel:
         cable). ``initial``: a previous Shape to warm-start from (its pose and Jacobian).
         """
         loads = self._loads(tension_a_n, tension_b_n, tip_force_n, tip_moment_nm, sliding)
+        try:
+            return self._solve(loads, initial)
+        except SolveError as failure:
+            shape = self._continued(loads)
+            if shape is None:
+                raise failure from None
+            return shape
+
+    def _continued(self, loads: Loads) -> Shape | None:
+        """The equilibrium reached by loading proportionally from the unloaded straight shape.
+
+        The fallback when Newton's method does not converge on its own (near-singular
+        compressed shapes, cycling across the kink of the friction where a wrap angle changes
+        sign): steps of 1/8 of the loads, each warm-started from the last, halved where one
+        fails. Where loads have several equilibria this also picks the one on that path.
+        """
+        shape, done, step, spent = self._straight, 0.0, 1.0 / 8.0, 0
+        while done < 1.0:
+            target = min(1.0, done + step)
+            try:
+                shape = self._solve(loads.scaled(target), shape)
+                done = target
+                spent += shape.iterations
+            except SolveError:
+                spent += self.max_iterations
+                step *= 0.5
+            if step < 1.0 / 64.0 or spent > self.continuation_budget:
+                return None
+        shape.iterations = spent
+        return shape
+
+    def _solve(self, loads: Loads, initial: Shape | None) -> Shape:
         state = getattr(initial, 'solver_state', None)
         if not (isinstance(state, _State) and state.token is self._token):
             state = None
@@ -233,7 +273,15 @@ class ScanModel:
             res, worst = ev.res, ev.worst
         if inverse is None:
             inverse = _Inverse(self._jacobian(ev), x[2 * self.n:])
-        ev = self._evaluate(x - self._limited(inverse.step(res)), loads)
+        step = inverse.step(res)
+        if inverse is not self._straight_inverse and initial is None \
+                and float(np.abs(step[2 * self.n:]).max()) > self.max_angle_step_rad:
+            # the loaded straight shape's linearisation predicts more than a step can take
+            # (compressive loads near buckling make it nearly singular): the unloaded
+            # beams' Jacobian gives a modest first step the exact Jacobians then take on
+            inverse = self._straight_inverse
+            step = inverse.step(res)
+        ev = self._evaluate(x - self._limited(step), loads)
         return self._iterate(ev, inverse, worst, evaluations + 1, state)
 
     def _start(self, initial: Shape | None, state: _State | None, loads: Loads) -> tuple:
