@@ -22,6 +22,9 @@ from scan_ros.config import setting
 from scan_ros.experiments.protocols import Step
 
 
+MIN_SAMPLES = 3   # samples of each stream a settle window must hold
+
+
 class ExperimentAbortedError(Exception):
     """The operator (or a shutdown) asked the experiment to stop."""
 
@@ -168,7 +171,7 @@ class SettleDetector:
             self.tips.append((stamp, np.asarray(snap.tip_m, dtype=float)))
         horizon = snap.time_s - self.cfg.settle_window_s
         for buf in (self.tensions, self.tips):
-            while len(buf) > 2 and buf[1][0] <= horizon:
+            while len(buf) > MIN_SAMPLES and buf[1][0] <= horizon:
                 buf.popleft()
 
     def _window(self, buf, now: float) -> list:
@@ -181,11 +184,11 @@ class SettleDetector:
         if not self.tensions or self.tensions[0][0] > now - cfg.settle_window_s * 0.9:
             return False  # the window is not covered yet
         window = self._window(self.tensions, now)
-        if len(window) < 2:
+        if len(window) < MIN_SAMPLES:
             return False
         for cable, target in self.setpoints.items():
             values = [t[cable] for _, t in window if cable in t]
-            if len(values) < 2:
+            if len(values) < MIN_SAMPLES:
                 return False
             if abs(float(np.mean(values)) - target) > cfg.tension_tolerance_n:
                 return False
@@ -195,7 +198,7 @@ class SettleDetector:
             if not self.tips or self.tips[0][0] > now - cfg.settle_window_s * 0.9:
                 return False
             tips = np.array([p for _, p in self._window(self.tips, now)])
-            if len(tips) < 2:
+            if len(tips) < MIN_SAMPLES:
                 return False
             if float(np.max(np.ptp(tips, axis=0))) > cfg.tip_tolerance_m:
                 return False

@@ -29,6 +29,24 @@ def now_s() -> float:
     return time.monotonic()
 
 
+def sample_time_s(stamp, received_s: float) -> float:
+    """When a stamped sample was taken, on the monotonic clock of ``now_s``.
+
+    The devices stamp their messages with the time of the measurement (load-cell frame,
+    camera exposure), on the ROS clock (system time). Processing and transport delay a
+    sample, so the settle detector must not take a camera frame exposed before the step
+    began as one of the step's: its age (now - stamp) is subtracted from the reception
+    time. Unset, future or implausible stamps fall back to the reception time.
+    """
+    stamp_s = stamp.sec + stamp.nanosec * 1e-9
+    if stamp_s <= 0.0:
+        return received_s
+    age = time.time() - stamp_s
+    if not -0.05 <= age <= 10.0:
+        return received_s
+    return received_s - max(age, 0.0)
+
+
 def path_points(msg: PathMsg) -> np.ndarray:
     return np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
                      for p in msg.poses], dtype=float).reshape(-1, 3)

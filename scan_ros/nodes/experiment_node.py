@@ -46,7 +46,7 @@ from scan_ros.experiments.runner import (
 )
 from scan_ros.experiments.settings import ExperimentConfig
 from scan_ros.nodes import diagnostics as diag
-from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, path_points
+from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, path_points, sample_time_s
 from scan_ros.nodes.parameters import declare_config, validate_changes
 from scan_ros.recording import write_run_info
 
@@ -140,7 +140,7 @@ class ExperimentNode(Node):
 
     # -- subscriptions --------------------------------------------------------------------------
     def _on_tension(self, msg: JointState) -> None:
-        now = now_s()
+        now = sample_time_s(msg.header.stamp, now_s())
         with self.latest.lock:
             for name, value in zip(msg.name, msg.effort, strict=False):
                 self.latest.tensions[name] = float(value)
@@ -157,7 +157,7 @@ class ExperimentNode(Node):
                 self.latest.displacement[name] = float(value)
 
     def _on_tip(self, msg: PointStamped) -> None:
-        now = now_s()
+        now = sample_time_s(msg.header.stamp, now_s())
         with self.latest.lock:
             self.latest.tip = np.array([msg.point.x, msg.point.y, msg.point.z])
             self.latest.tip_stamp = now
