@@ -141,8 +141,8 @@ def test_calibration_recovers_the_simulated_rigs_true_parameters(run):
     assert cal['friction_coefficient'] == pytest.approx(TRUE_MU, abs=0.03)
     tip = run.summary['tip_error']
     # the fitted model predicts the (well-behaved) steps far better than the nominal one
-    assert tip['without_overshoot_mean_mm'] < 0.3
-    assert tip['starting_parameters_mean_mm'] > 3 * tip['without_overshoot_mean_mm']
+    assert tip['fitted_steps_mean_mm'] < 0.3
+    assert tip['starting_parameters_mean_mm'] > 3 * tip['fitted_steps_mean_mm']
 
 
 def test_report_files_present_and_non_empty(run):

@@ -77,3 +77,15 @@ def test_report_errors_are_one_line(tmp_path):
                          timeout=60)
     assert out.returncode == 2 and out.stdout == ''
     assert out.stderr.strip().count('\n') == 0 and 'no such run folder' in out.stderr
+
+
+def test_exclusions_flag_overshoot_and_stuck_knots():
+    from scan_ros.experiments.report import exclusions
+
+    def row(t, x, overshoot=False, run='r'):
+        return {'_run': run, 'tension_cable_a_n': t, 'tip_x_m': x, 'tip_z_m': 0.03,
+                'overshoot': overshoot}
+    rows = [row(3.5, 0.0260), row(4.0, 0.0279), row(3.5, 0.02795), row(3.0, 0.02792),
+            row(2.5, 0.0241), row(2.0, 0.0206, overshoot=True), row(2.0, 0.0206, run='other')]
+    # after the reversal at 4 N the tip stays put for two steps: stuck; the next one moves
+    assert exclusions(rows) == ['', '', 'stuck', 'stuck', '', 'overshoot', '']

@@ -122,10 +122,11 @@ def _print_summary(result: DemoResult) -> None:
         print(f"  tip error        {tip['mean_mm']:.3f} ± {tip['std_mm']:.3f} mm "
               f"({tip['mean_percent_of_length']:.2f} % ± {tip['std_percent_of_length']:.2f} % "
               f"of {tip['length_mm']:.0f} mm); paper 0.41 ± 0.24 mm")
-        if tip.get('overshoot_steps'):
-            print(f"                   {tip['without_overshoot_mean_mm']:.3f} ± "
-                  f"{tip['without_overshoot_std_mm']:.3f} mm without the "
-                  f"{tip['overshoot_steps']} steps whose tension overshot (not fitted)")
+        left_out = sum((cal.get('excluded_steps') or {}).values())
+        if left_out:
+            print(f"                   {tip['fitted_steps_mean_mm']:.3f} ± "
+                  f"{tip['fitted_steps_std_mm']:.3f} mm on the {tip['fitted_steps']} fitted steps "
+                  f"({left_out} left out: tension overshoot or stuck knots, see the report)")
 
 
 def main(argv: list[str] | None = None) -> int:

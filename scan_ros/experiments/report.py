@@ -93,6 +93,41 @@ def load_rows(run_dirs: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str
     return rows, infos
 
 
+STUCK_TIP_M = 1e-4        # tip motion below this ...
+STUCK_TENSION_N = 0.2     # ... while the tension changed by at least this: knots stuck
+
+
+def exclusions(rows: list[dict[str, Any]]) -> list[str]:
+    """Why each free-bending step is left out of the fit ('' = fitted).
+
+    The paper's model has one sliding direction per step (the knots slide as soon as the
+    cable moves). Two kinds of steps break that, and are kept out of the fit (not out of
+    the error statistics):
+
+    * ``overshoot``: the tension controller went past the setpoint by more than the run's
+      ``overshoot_tolerance_n`` (flagged by the runner), so the cable reversed within the
+      step and the knots hold a shape of the other branch;
+    * ``stuck``: the tension changed by ``STUCK_TENSION_N`` or more since the previous step
+      but the tracked tip moved less than ``STUCK_TIP_M``: after a reversal the routing knots
+      stick until the tension has crossed the band between the two friction branches.
+    """
+    out = []
+    prev = None
+    for r in rows:
+        why = ''
+        if r.get('overshoot'):
+            why = 'overshoot'
+        elif prev is not None and prev.get('_run') == r.get('_run') and usable(r) \
+                and usable(prev):
+            d_tension = abs(tension(r, CABLE_A) - tension(prev, CABLE_A))
+            d_tip = math.hypot(r['tip_x_m'] - prev['tip_x_m'], r['tip_z_m'] - prev['tip_z_m'])
+            if d_tension >= STUCK_TENSION_N and d_tip < STUCK_TIP_M:
+                why = 'stuck'
+        out.append(why)
+        prev = r
+    return out
+
+
 def fit_model(rows: list[dict[str, Any]], params: ManipulatorParameters) -> Fit:
     """Fit E and the friction coefficient to free-bending rows (the calibration call).
 
@@ -218,7 +253,7 @@ def plot_tip_error(path: Path, rows, errors_fit, errors_nominal, clean=None) -> 
            label='fitted model')
     if not clean.all():
         ax.bar(steps[~clean], errors_fit[~clean] * 1e3, color='none', edgecolor='tab:red',
-               hatch='///', label='fitted model, step overshot (not fitted)')
+               hatch='///', label='fitted model, step left out of the fit')
     ax.plot(steps, errors_nominal * 1e3, 'k.', ms=4, label='starting parameters')
     mean, std = _mean_std(errors_fit)
     if math.isfinite(mean):
@@ -388,11 +423,11 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
         summary['simulated_truth'] = truth
     fitted = start
     if free:
-        # steps where the tension controller overshot reversed the cable: the knots then
-        # hold a shape of the other friction branch, which the model (one sliding
-        # direction per step) cannot represent; fit on the others when enough remain
-        clean = [r for r in free if not r.get('overshoot')]
-        fit_rows = clean if len(clean) >= max(5, len(free) // 3) else free
+        reasons = exclusions(free)
+        fitted_mask = np.array([not why for why in reasons])
+        fit_rows = [r for r, keep in zip(free, fitted_mask, strict=True) if keep]
+        if len(fit_rows) < max(5, len(free) // 3):
+            fit_rows, fitted_mask = free, np.ones(len(free), dtype=bool)
         fit = fit_model(fit_rows, start)
         fitted = fit.params
         tips_fit, shapes_fit = predict(fitted, free)
@@ -401,26 +436,28 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
         err_nom = tip_errors_m(free, tips_nom)
         mean, std = _mean_std(err_fit)
         mean0, std0 = _mean_std(err_nom)
-        clean_mask = np.array([not r.get('overshoot') for r in free])
-        mean_c, std_c = _mean_std(err_fit[clean_mask])
+        mean_c, std_c = _mean_std(err_fit[fitted_mask])
         length_mm = PAPER_FLEXIBLE_LENGTH_MM
         summary['calibration'] = {
             'youngs_modulus_pa': fit.youngs_modulus_pa,
             'friction_coefficient': fit.friction_coefficient,
             'samples': fit.samples, 'success': fit.success, 'message': fit.message,
             'evaluations': fit.evaluations,
-            'excluded_overshoot_steps': len(free) - len(fit_rows)}
+            'excluded_steps': {why: sum(1 for r, keep in zip(reasons, fitted_mask, strict=True)
+                                        if r == why and not keep)
+                               for why in ('overshoot', 'stuck')}}
         summary['tip_error'] = {
             'mean_mm': mean * 1e3, 'std_mm': std * 1e3, 'max_mm': float(np.nanmax(err_fit)) * 1e3,
             'mean_percent_of_length': mean * 1e3 / length_mm * 100,
             'std_percent_of_length': std * 1e3 / length_mm * 100,
             'length_mm': length_mm,
             'starting_parameters_mean_mm': mean0 * 1e3, 'starting_parameters_std_mm': std0 * 1e3,
-            'without_overshoot_mean_mm': mean_c * 1e3, 'without_overshoot_std_mm': std_c * 1e3,
-            'overshoot_steps': int(np.count_nonzero(~clean_mask)),
+            'fitted_steps_mean_mm': mean_c * 1e3, 'fitted_steps_std_mm': std_c * 1e3,
+            'fitted_steps': int(np.count_nonzero(fitted_mask)),
+            'step_exclusion': reasons,
             'per_step_mm': [None if not math.isfinite(e) else e * 1e3 for e in err_fit]}
         plot_tip_paths(out / PLOTS[0], free, tips_fit, shapes_fit, tips_nom)
-        plot_tip_error(out / PLOTS[1], free, err_fit, err_nom, clean_mask)
+        plot_tip_error(out / PLOTS[1], free, err_fit, err_nom, fitted_mask)
         plot_loading_unloading(out / PLOTS[2], free, tips_fit)
     else:
         for name in PLOTS[:3]:
@@ -448,6 +485,20 @@ def _placeholder(path: Path, text: str) -> None:
     ax.text(0.5, 0.5, text, ha='center', va='center')
     ax.axis('off')
     _save(fig, path)
+
+
+def _exclusion_text(excluded: dict[str, int]) -> str:
+    parts = []
+    if excluded.get('overshoot'):
+        parts.append(f"{excluded['overshoot']} steps whose tension overshot the setpoint (the "
+                     'cable reversed within the step)')
+    if excluded.get('stuck'):
+        parts.append(f"{excluded['stuck']} steps where the knots stuck after a reversal (the "
+                     'tension changed, the tip did not move)')
+    if not parts:
+        return ''
+    return '; left out: ' + ' and '.join(parts) + ', which a model with one sliding ' \
+        'direction per step cannot describe'
 
 
 def summary_markdown(s: dict[str, Any]) -> str:
@@ -480,20 +531,15 @@ def summary_markdown(s: dict[str, Any]) -> str:
             (f' {mu_true:.4f} |' if mu_true is not None else (' |' if truth else '')))
         lines += ['', f"Fit: {cal['samples']} steps, {cal['evaluations']} evaluations, "
                   f"{'converged' if cal['success'] else 'NOT converged'} ({cal['message']})"
-                  + (f"; {cal['excluded_overshoot_steps']} steps left out because the tension "
-                     'controller overshot their setpoint (the cable reversed, so the knots '
-                     'held a shape of the other friction branch)'
-                     if cal.get('excluded_overshoot_steps') else '') + '.', '',
+                  + _exclusion_text(cal.get('excluded_steps') or {}) + '.', '',
                   '## Tip error', '',
                   '| | mean ± std [mm] | % of the flexible length |',
                   '|---|---|---|',
                   f"| this run, fitted model | {tip['mean_mm']:.3f} ± {tip['std_mm']:.3f} | "
                   f"{tip['mean_percent_of_length']:.3f} % ± {tip['std_percent_of_length']:.3f} % |",
-                  f"| this run, fitted model, steps without overshoot "
-                  f"({s['free_bending_steps'] - tip['overshoot_steps']}) | "
-                  f"{tip['without_overshoot_mean_mm']:.3f} ± "
-                  f"{tip['without_overshoot_std_mm']:.3f} | "
-                  f"{tip['without_overshoot_mean_mm'] / tip['length_mm'] * 100:.3f} % |",
+                  f"| this run, fitted model, the {tip['fitted_steps']} fitted steps | "
+                  f"{tip['fitted_steps_mean_mm']:.3f} ± {tip['fitted_steps_std_mm']:.3f} | "
+                  f"{tip['fitted_steps_mean_mm'] / tip['length_mm'] * 100:.3f} % |",
                   f"| this run, starting parameters | {tip['starting_parameters_mean_mm']:.3f} ± "
                   f"{tip['starting_parameters_std_mm']:.3f} | "
                   f"{tip['starting_parameters_mean_mm'] / tip['length_mm'] * 100:.3f} % |",

@@ -21,7 +21,6 @@ import numpy as np
 from scan_ros.config import setting
 from scan_ros.experiments.protocols import Step
 
-
 MIN_SAMPLES = 3   # samples of each stream a settle window must hold
 
 
