@@ -19,6 +19,7 @@ from scan_ros.experiments.runner import (
     ExperimentAbortedError,
     ProtocolRunner,
     RigIO,
+    RigNotFollowingError,
     SettleConfig,
     Snapshot,
 )
@@ -156,10 +157,22 @@ def test_runner_waits_for_settling_and_records_every_step():
 def test_runner_times_out_unsettled_steps_and_flags_them():
     steps = build_steps(ProtocolConfig(tension_max_n=0.5, cycles=1))
     rig = FirstOrderRig(tau_s=0.1, noise=0.2)  # far noisier than the tolerance
-    settle = SettleConfig(settle_window_s=0.2, settle_timeout_s=1.0, tension_spread_n=0.05)
+    settle = SettleConfig(settle_window_s=0.2, settle_timeout_s=1.0, tension_spread_n=0.05,
+                          max_unsettled_in_a_row=0)
     records = ProtocolRunner(steps, rig, settle).run()
     assert len(records) == 3 and not any(r['settled'] for r in records)
     assert all(1.0 <= r['settle_time_s'] < 1.1 for r in records)
+
+
+def test_runner_fails_when_steps_keep_not_settling():
+    steps = build_steps(ProtocolConfig())
+    rig = FirstOrderRig(tau_s=0.1, noise=0.2)
+    settle = SettleConfig(settle_window_s=0.2, settle_timeout_s=0.5, max_unsettled_in_a_row=2)
+    runner = ProtocolRunner(steps, rig, settle)
+    with pytest.raises(RigNotFollowingError, match='2 steps in a row did not settle'):
+        runner.run()
+    assert len(runner.records) == 2 and rig.safe and runner.state == 'failed'
+    assert rig.reports[-1].state == 'failed'
 
 
 def test_runner_abort_runs_safe_stop_and_keeps_finished_records():

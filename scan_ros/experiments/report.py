@@ -104,6 +104,7 @@ def exclusions(rows: list[dict[str, Any]]) -> list[str]:
     cable moves). Two kinds of steps break that, and are kept out of the fit (not out of
     the error statistics):
 
+    * ``unsettled``: the step timed out before tension and tip were still;
     * ``overshoot``: the tension controller went past the setpoint by more than the run's
       ``overshoot_tolerance_n`` (flagged by the runner), so the cable reversed within the
       step and the knots hold a shape of the other branch;
@@ -115,7 +116,9 @@ def exclusions(rows: list[dict[str, Any]]) -> list[str]:
     prev = None
     for r in rows:
         why = ''
-        if r.get('overshoot'):
+        if r.get('settled') is False:
+            why = 'unsettled'
+        elif r.get('overshoot'):
             why = 'overshoot'
         elif prev is not None and prev.get('_run') == r.get('_run') and usable(r) \
                 and usable(prev):
@@ -445,7 +448,7 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
             'evaluations': fit.evaluations,
             'excluded_steps': {why: sum(1 for r, keep in zip(reasons, fitted_mask, strict=True)
                                         if r == why and not keep)
-                               for why in ('overshoot', 'stuck')}}
+                               for why in ('unsettled', 'overshoot', 'stuck')}}
         summary['tip_error'] = {
             'mean_mm': mean * 1e3, 'std_mm': std * 1e3, 'max_mm': float(np.nanmax(err_fit)) * 1e3,
             'mean_percent_of_length': mean * 1e3 / length_mm * 100,
@@ -489,6 +492,8 @@ def _placeholder(path: Path, text: str) -> None:
 
 def _exclusion_text(excluded: dict[str, int]) -> str:
     parts = []
+    if excluded.get('unsettled'):
+        parts.append(f"{excluded['unsettled']} steps that did not settle")
     if excluded.get('overshoot'):
         parts.append(f"{excluded['overshoot']} steps whose tension overshot the setpoint (the "
                      'cable reversed within the step)')

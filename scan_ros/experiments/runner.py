@@ -28,6 +28,15 @@ class ExperimentAbortedError(Exception):
     """The operator (or a shutdown) asked the experiment to stop."""
 
 
+class RigNotFollowingError(RuntimeError):
+    """Several steps in a row did not settle: the rig does not follow the protocol."""
+
+
+def _bending(step: Step) -> str:
+    """The cable with the largest setpoint of a step (the bending one)."""
+    return max(step.tensions_n, key=lambda c: step.tensions_n[c])
+
+
 @dataclass
 class SettleConfig:
     """When a step counts as settled; every field is an experiment_node parameter."""
@@ -49,6 +58,9 @@ class SettleConfig:
         3e-4, 'largest peak-to-peak tracked tip motion within the window [m]',
         low=1e-6, high=0.05)
     require_tip: bool = setting(True, 'a step settles only with tracked tip samples')
+    max_unsettled_in_a_row: int = setting(
+        3, 'fail the run after this many steps in a row did not settle (a servo fault, a lost '
+        'device); 0 = never', low=0, high=1000)
     poll_period_s: float = setting(0.02, 'how often the runner looks at the measurements [s]',
                                    low=0.001, high=1.0)
     tension_rate_n_s: float = setting(
@@ -264,8 +276,18 @@ class ProtocolRunner:
         """Run every step. Raises ExperimentAbortedError if aborted (after the safe stop)."""
         self.state = 'running'
         try:
+            in_a_row = 0
             for step in self.steps:
-                self.records.append(self.run_step(step))
+                record = self.run_step(step)
+                self.records.append(record)
+                in_a_row = 0 if record['settled'] else in_a_row + 1
+                limit = self.cfg.max_unsettled_in_a_row
+                if limit and in_a_row >= limit:
+                    raise RigNotFollowingError(
+                        f'{in_a_row} steps in a row did not settle (last: {step.label}, tension '
+                        f'{record.get(f"tension_{_bending(step)}_n", math.nan):.3f} N for '
+                        f'{step.tensions_n[_bending(step)]:.3f} N): is the servo node '
+                        'tracking the setpoints? (see its diagnostics)')
             self.state = 'finished'
             self._report(len(self.steps), 'finished', message='done')
         except ExperimentAbortedError:
