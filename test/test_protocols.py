@@ -162,6 +162,9 @@ def test_runner_times_out_unsettled_steps_and_flags_them():
     records = ProtocolRunner(steps, rig, settle).run()
     assert len(records) == 3 and not any(r['settled'] for r in records)
     assert all(1.0 <= r['settle_time_s'] < 1.1 for r in records)
+    # the record says which criterion failed (the noise is 4x the spread allowed)
+    assert all('varies by' in r['settle_problem'] or 'setpoint' in r['settle_problem']
+               for r in records)
 
 
 def test_runner_fails_when_steps_keep_not_settling():

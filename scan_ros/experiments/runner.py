@@ -186,34 +186,43 @@ class SettleDetector:
                 buf.popleft()
 
     def _window(self, buf, now: float) -> list:
-        return [item for item in buf if item[0] >= now - self.cfg.settle_window_s]
+        """Samples of the last ``settle_window_s``, but at least the last MIN_SAMPLES (a
+        slow stream, e.g. a starved camera, still gets judged on a few samples)."""
+        inside = [item for item in buf if item[0] >= now - self.cfg.settle_window_s]
+        if len(inside) < MIN_SAMPLES:
+            inside = list(buf)[-MIN_SAMPLES:]
+        return inside
 
-    def settled(self, now: float) -> bool:
+    def problem(self, now: float) -> str:
+        """Why the step has not settled yet ('' once it has)."""
         cfg = self.cfg
         if now - self.start_s < max(cfg.min_dwell_s, cfg.settle_window_s):
-            return False
+            return 'dwell'
         if not self.tensions or self.tensions[0][0] > now - cfg.settle_window_s * 0.9:
-            return False  # the window is not covered yet
+            return 'too few tension samples since the step began'
         window = self._window(self.tensions, now)
-        if len(window) < MIN_SAMPLES:
-            return False
         for cable, target in self.setpoints.items():
             values = [t[cable] for _, t in window if cable in t]
             if len(values) < MIN_SAMPLES:
-                return False
-            if abs(float(np.mean(values)) - target) > cfg.tension_tolerance_n:
-                return False
+                return f'too few {cable} tension samples'
+            mean = float(np.mean(values))
+            if abs(mean - target) > cfg.tension_tolerance_n:
+                return f'{cable} tension {mean:.3f} N, setpoint {target:.3f} N'
             if max(values) - min(values) > cfg.tension_spread_n:
-                return False
+                return f'{cable} tension varies by {max(values) - min(values):.3f} N'
         if cfg.require_tip:
             if not self.tips or self.tips[0][0] > now - cfg.settle_window_s * 0.9:
-                return False
+                return 'too few tracked tip samples since the step began'
             tips = np.array([p for _, p in self._window(self.tips, now)])
             if len(tips) < MIN_SAMPLES:
-                return False
-            if float(np.max(np.ptp(tips, axis=0))) > cfg.tip_tolerance_m:
-                return False
-        return True
+                return 'too few tracked tip samples'
+            spread = float(np.max(np.ptp(tips, axis=0)))
+            if spread > cfg.tip_tolerance_m:
+                return f'tracked tip moves by {spread * 1e3:.2f} mm'
+        return ''
+
+    def settled(self, now: float) -> bool:
+        return not self.problem(now)
 
     def summary(self, now: float) -> dict[str, Any]:
         """Window means and spreads; with an empty window (a stream stalled), the newest
@@ -317,6 +326,7 @@ class ProtocolRunner:
         start = io.now()
         detector = SettleDetector(cfg, step.tensions_n, start)
         settled = False
+        unsettled_because = ''
         while True:
             snap = io.snapshot()
             detector.add(snap)
@@ -326,6 +336,7 @@ class ProtocolRunner:
                 settled = True
                 break
             if now - start >= cfg.settle_timeout_s:
+                unsettled_because = detector.problem(now)
                 break
             io.wait(cfg.poll_period_s)
         # the statistics of the window that was judged (a later snapshot could find it
@@ -334,6 +345,7 @@ class ProtocolRunner:
         judged = now
         snap = io.snapshot()
         record = self._record(step, snap, stats, settled, judged - start, t0_wall)
+        record['settle_problem'] = unsettled_because
         self._durations.append(self._wall() - t0_wall)
         io.step_finished(step, record)
         return record

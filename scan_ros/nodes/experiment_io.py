@@ -175,7 +175,8 @@ class RosRigIO(RigIO):
             self.node.unsettled_steps += 1
             self.node.get_logger().warning(
                 f'step {step.index + 1} ({step.label}) did not settle within '
-                f'{self.node.settle_config.settle_timeout_s:.1f} s; recorded anyway')
+                f'{self.node.settle_config.settle_timeout_s:.1f} s '
+                f'({record.get("settle_problem") or "?"}); recorded anyway')
 
     def progress(self, progress: Progress) -> None:
         self.node.set_progress(progress)
