@@ -1,0 +1,185 @@
+"""Cable-tension control: move a servo until its cable reaches a setpoint tension, then hold.
+
+Pure Python (no ROS, no I/O): the servo node calls :meth:`TensionController.update` once per
+servo cycle with the latest tension reading and the servo's measured cable displacement, and
+writes the returned goal displacement (through the spool radius) to the servo.
+
+How it works. The goal is an integrator: it moves at a speed proportional to the tension
+error divided by the cable's local stiffness ``dT/dx``, so the tension error decays at a chosen
+rate (``bandwidth_per_s``) whatever the stiffness is. The stiffness changes a lot along the way
+(about 1 N/mm while the manipulator bends, several N/mm when the routing knots stick after a
+reversal, zero while the cable is slack), so it is estimated online from the motion: secants of
+(displacement, tension) over at least ``estimator_travel_m`` of travel. A rise of the estimate
+is taken at once, a fall only gradually (a slack stretch must not leave a high gain behind when
+the cable goes taut). The goal never leads the measured position by more than
+``max_lead_m``, and moves no faster than ``max_speed_m_s``.
+
+Safety contract (the servo node additionally enforces its own rules):
+
+* ``update`` never returns a goal that pulls further than the measured position when the
+  reading is unknown (``tension_n`` None or NaN), stale (``tension_age_s`` greater than
+  ``stale_after_s``), or at or above ``max_tension_n``. Unknown or stale: hold (goal =
+  min(previous goal, position)). Over the limit: back off at ``release_speed_m_s``.
+* Setpoints are clamped to [0, ``max_setpoint_n``] (``max_setpoint_n`` < ``max_tension_n``).
+* The goal stays within [``min_position_m``, ``max_position_m``].
+* After a hold the controller restarts from the measured position (no wind-up).
+
+Displacements are cable pulled in [m] (positive = more tension); tensions in N.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from scan_ros.config import ConfigError, setting
+
+
+@dataclass
+class TensionControllerConfig:
+    """Gains and limits of the tension controller (one instance per cable)."""
+
+    bandwidth_per_s: float = setting(
+        14.0, 'rate at which the tension error decays while tracking [1/s]', low=0.1, high=200.0)
+    max_speed_m_s: float = setting(0.01, 'top cable speed the controller commands [m/s]',
+                                   low=1e-5, high=1.0)
+    deadband_n: float = setting(0.008, 'tension error within which the goal stops moving [N]',
+                                low=0.0, high=1.0)
+    settle_band_n: float = setting(0.05, 'error under which the cable counts as settled [N]',
+                                   low=0.0, high=5.0)
+    max_lead_m: float = setting(5e-4, 'farthest the goal may lead the measured position [m]',
+                                low=1e-6, high=0.05)
+    stiffness_min_n_per_m: float = setting(
+        300.0, 'lowest cable stiffness the estimate may take (sets the top gain) [N/m]',
+        low=1.0, high=1e7)
+    stiffness_max_n_per_m: float = setting(
+        8000.0, 'highest cable stiffness the estimate may take (sets the lowest gain) [N/m]',
+        low=1.0, high=1e8)
+    stiffness_initial_n_per_m: float = setting(
+        3000.0, 'stiffness estimate before any motion has been seen [N/m]', low=1.0, high=1e8)
+    estimator_travel_m: float = setting(
+        4e-5, 'travel between two stiffness secants [m]', low=1e-7, high=0.01)
+    estimator_fall_fraction: float = setting(
+        0.3, 'fraction of a lower secant the stiffness estimate moves by', low=0.0, high=1.0)
+    max_tension_n: float = setting(10.0, 'at or above this reading: back off [N]',
+                                   low=0.0, high=100.0)
+    max_setpoint_n: float = setting(9.0, 'setpoints are clamped to this [N]',
+                                    low=0.0, high=100.0)
+    release_speed_m_s: float = setting(0.002, 'back-off speed above max_tension_n [m/s]',
+                                       low=1e-6, high=1.0)
+    stale_after_s: float = setting(0.2, 'a reading older than this is stale: hold [s]',
+                                   low=0.0, high=60.0)
+    min_position_m: float = setting(-0.02, 'lowest goal displacement [m]', low=-1.0, high=1.0)
+    max_position_m: float = setting(0.03, 'highest goal displacement [m]', low=-1.0, high=1.0)
+
+    def check(self) -> None:
+        """Cross-field checks (one-line ConfigError)."""
+        if self.max_setpoint_n >= self.max_tension_n:
+            raise ConfigError('TensionControllerConfig: max_setpoint_n must be below '
+                              f'max_tension_n ({self.max_setpoint_n} >= {self.max_tension_n})')
+        if not self.stiffness_min_n_per_m <= self.stiffness_max_n_per_m:
+            raise ConfigError('TensionControllerConfig: stiffness_min_n_per_m is above '
+                              'stiffness_max_n_per_m')
+        if self.min_position_m >= self.max_position_m:
+            raise ConfigError('TensionControllerConfig: min_position_m must be below '
+                              'max_position_m')
+
+
+# states reported by TensionController.state
+TRACKING, HOLDING, STALE, OVER_LIMIT = 'tracking', 'holding', 'stale', 'over_limit'
+
+
+class TensionController:
+    """One cable's tension loop; call :meth:`reset` before the first :meth:`update`."""
+
+    def __init__(self, config: TensionControllerConfig | None = None) -> None:
+        self.config = config or TensionControllerConfig()
+        self.config.check()
+        self.state = HOLDING
+        self.settled = False
+        self._goal = 0.0
+        self._stiffness = self.config.stiffness_initial_n_per_m
+        self._anchor: tuple[float, float] | None = None
+        self._fresh_start = True
+
+    @property
+    def goal_m(self) -> float:
+        return self._goal
+
+    @property
+    def stiffness_n_per_m(self) -> float:
+        """The present estimate of the cable's stiffness dT/dx."""
+        return self._stiffness
+
+    def reset(self, position_m: float) -> None:
+        """Start from the measured displacement (after enabling, a stop or a fault)."""
+        self._goal = self._clamp(float(position_m))
+        self._anchor = None
+        self._stiffness = self.config.stiffness_initial_n_per_m
+        self.state = HOLDING
+        self.settled = False
+
+    def hold(self, position_m: float) -> float:
+        """Stop where the servo is, pulling no further; returns the goal."""
+        self._goal = self._clamp(min(self._goal, float(position_m)))
+        self._anchor = None
+        self.settled = False
+        return self._goal
+
+    def update(self, setpoint_n: float, tension_n: float | None, position_m: float,
+               dt_s: float, tension_age_s: float = 0.0) -> float:
+        """One control step; returns the goal cable displacement [m]. See the module doc."""
+        cfg = self.config
+        dt = max(0.0, float(dt_s))
+        if tension_n is None or not math.isfinite(tension_n) \
+                or not math.isfinite(tension_age_s) or tension_age_s > cfg.stale_after_s:
+            self.state = STALE
+            return self.hold(position_m)
+        if tension_n >= cfg.max_tension_n:
+            self.state = OVER_LIMIT
+            self.settled = False
+            self._anchor = None
+            self._goal = self._clamp(min(self._goal, position_m) - cfg.release_speed_m_s * dt)
+            return self._goal
+        if setpoint_n is None or not math.isfinite(setpoint_n):
+            self.state = HOLDING
+            return self.hold(position_m)
+        setpoint = min(max(float(setpoint_n), 0.0), cfg.max_setpoint_n)
+        self._estimate(position_m, tension_n)
+        error = setpoint - tension_n
+        self.settled = abs(error) <= cfg.settle_band_n
+        if abs(error) <= cfg.deadband_n:
+            self.state = HOLDING
+            return self._goal
+        self.state = TRACKING
+        speed = cfg.bandwidth_per_s * error / self._stiffness
+        speed = max(-cfg.max_speed_m_s, min(cfg.max_speed_m_s, speed))
+        goal = self._goal + speed * dt
+        # anti-wind-up: the goal leads the (finite-speed) servo by at most max_lead_m
+        goal = max(position_m - cfg.max_lead_m, min(position_m + cfg.max_lead_m, goal))
+        if error > 0:
+            goal = max(goal, min(self._goal, position_m))  # no release while too low
+        else:
+            goal = min(goal, position_m)                   # no pull while too high
+        self._goal = self._clamp(goal)
+        return self._goal
+
+    def _estimate(self, position_m: float, tension_n: float) -> None:
+        cfg = self.config
+        if self._anchor is None:
+            self._anchor = (position_m, tension_n)
+            return
+        x0, t0 = self._anchor
+        dx = position_m - x0
+        if abs(dx) < cfg.estimator_travel_m:
+            return
+        secant = (tension_n - t0) / dx
+        secant = min(max(secant, cfg.stiffness_min_n_per_m), cfg.stiffness_max_n_per_m)
+        if secant >= self._stiffness:
+            self._stiffness = secant
+        else:
+            self._stiffness += cfg.estimator_fall_fraction * (secant - self._stiffness)
+        self._anchor = (position_m, tension_n)
+
+    def _clamp(self, goal: float) -> float:
+        return min(max(goal, self.config.min_position_m), self.config.max_position_m)

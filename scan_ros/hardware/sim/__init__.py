@@ -1,0 +1,1 @@
+"""The simulated rig: one physical world behind every simulated device (see world.py)."""
