@@ -20,6 +20,9 @@ Safety contract (the servo node additionally enforces its own rules):
   reading is unknown (``tension_n`` None or NaN), stale (``tension_age_s`` greater than
   ``stale_after_s``), or at or above ``max_tension_n``. Unknown or stale: hold (goal =
   min(previous goal, position)). Over the limit: back off at ``release_speed_m_s``.
+* Between readings it pulls at most ``max_blind_travel_m`` beyond the position where the
+  newest reading was taken (a reading is new when ``tension_age_s`` went down), so a display
+  that stops sending cannot make it pull far before the reading turns stale.
 * Setpoints are clamped to [0, ``max_setpoint_n``] (``max_setpoint_n`` < ``max_tension_n``).
 * The goal stays within [``min_position_m``, ``max_position_m``].
 * After a hold the controller restarts from the measured position (no wind-up).
@@ -69,6 +72,9 @@ class TensionControllerConfig:
                                        low=1e-6, high=1.0)
     stale_after_s: float = setting(0.2, 'a reading older than this is stale: hold [s]',
                                    low=0.0, high=60.0)
+    max_blind_travel_m: float = setting(
+        2.5e-4, 'farthest the goal may pull beyond the position of the newest reading [m]',
+        low=1e-6, high=0.05)
     min_position_m: float = setting(-0.02, 'lowest goal displacement [m]', low=-1.0, high=1.0)
     max_position_m: float = setting(0.03, 'highest goal displacement [m]', low=-1.0, high=1.0)
 
@@ -100,7 +106,8 @@ class TensionController:
         self._goal = 0.0
         self._stiffness = self.config.stiffness_initial_n_per_m
         self._anchor: tuple[float, float] | None = None
-        self._fresh_start = True
+        self._last_age = math.inf
+        self._reading_position = 0.0
 
     @property
     def goal_m(self) -> float:
@@ -115,6 +122,8 @@ class TensionController:
         """Start from the measured displacement (after enabling, a stop or a fault)."""
         self._goal = self._clamp(float(position_m))
         self._anchor = None
+        self._last_age = math.inf
+        self._reading_position = float(position_m)
         self._stiffness = self.config.stiffness_initial_n_per_m
         self.state = HOLDING
         self.settled = False
@@ -144,6 +153,9 @@ class TensionController:
         if setpoint_n is None or not math.isfinite(setpoint_n):
             self.state = HOLDING
             return self.hold(position_m)
+        if tension_age_s < self._last_age or tension_age_s == 0.0:
+            self._reading_position = float(position_m)  # a new reading
+        self._last_age = tension_age_s
         setpoint = min(max(float(setpoint_n), 0.0), cfg.max_setpoint_n)
         self._estimate(position_m, tension_n)
         error = setpoint - tension_n
@@ -158,6 +170,7 @@ class TensionController:
         # anti-wind-up: the goal leads the (finite-speed) servo by at most max_lead_m
         goal = max(position_m - cfg.max_lead_m, min(position_m + cfg.max_lead_m, goal))
         if error > 0:
+            goal = min(goal, self._reading_position + cfg.max_blind_travel_m)
             goal = max(goal, min(self._goal, position_m))  # no release while too low
         else:
             goal = min(goal, position_m)                   # no pull while too high

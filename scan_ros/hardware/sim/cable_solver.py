@@ -83,6 +83,7 @@ class CableSolver:
         self.tip_force = np.asarray(tip_force_n, dtype=float).reshape(3)
         self.tip_moment = float(tip_moment_nm)
         self.tensions = np.zeros(2)
+        self._good_tensions = np.zeros(2)
         self.x = np.zeros(2)
         self._inputs_changed = True
         self._compliance = np.diag([1e-3, 1e-3])   # dS/dT estimate [m/N], refined by Broyden
@@ -165,7 +166,8 @@ class CableSolver:
         return True
 
     def _slide(self) -> None:
-        t = self.tensions.copy()
+        # start from the last solved state (after a failure, not from the held tensions)
+        t = self._good_tensions.copy() if self.status.held else self.tensions.copy()
         shape, s = self.shape, self.shortening
         g = self._residual(t, s)
         fresh = False  # the shape at t comes from the model (not the previous step)
@@ -174,27 +176,24 @@ class CableSolver:
                 self._accept(t, shape, s, g)
                 return
             step = self._newton_step(t, g)
-            t_new = np.maximum(0.0, t + step)
-            try:
-                shape_new = self._model_solve(t_new, self.sliding, shape)
-            except _ModelFailed:
-                if not fresh:  # even the first step failed: try the unchanged tensions
-                    t_new = t
-                    try:
-                        shape_new = self._model_solve(t_new, self.sliding, shape)
-                    except _ModelFailed:
-                        self._hold(self._stretch_tensions(self.shortening))
-                        return
-                else:
-                    self._hold(self._stretch_tensions(self.shortening))
-                    return
+            for _attempt in range(4):  # backtrack toward t when the model fails
+                t_new = np.maximum(0.0, t + step)
+                try:
+                    shape_new = self._model_solve(t_new, self.sliding, shape)
+                    break
+                except _ModelFailed:
+                    step = step * 0.5 if np.any(step) else step
+            else:
+                self._hold(self._stretch_tensions(self.shortening))
+                return
             s_new = self._shortening(shape_new)
             self._broyden(t_new - t, s_new - s)
             t, shape, s = t_new, shape_new, s_new
             g = self._residual(t, s)
             fresh = True
         self.status.failures += 1
-        self.status.last_error = f'tension solve did not converge (residual {np.max(np.abs(g)):.2e} m)'
+        self.status.last_error = ('tension solve did not converge '
+                                  f'(residual {np.max(np.abs(g)):.2e} m)')
         self._accept(t, shape, s, g, converged=False)
 
     # ----------------------------------------------------------------- pieces
@@ -239,6 +238,7 @@ class CableSolver:
     def _accept(self, t: np.ndarray, shape: Any, s: np.ndarray, g: np.ndarray,
                 converged: bool = True) -> None:
         self.tensions = t
+        self._good_tensions = t.copy()
         self.shape = shape
         self.shortening = s
         self.status.converged = converged

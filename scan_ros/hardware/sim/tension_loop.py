@@ -9,6 +9,7 @@ deterministic and needs no real time. Used by the tests and by bench/bench_simri
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -48,8 +49,13 @@ def staircase(top_n: float = 4.0, step_n: float = 0.5) -> list[float]:
 
 def run_tension_steps(rig: SimulatedRig, clock: ManualClock, controller: TensionController,
                       setpoints_n: list[float], hold_s: float = 2.0, loop_hz: float = 200.0,
-                      cable: int = 0, band_n: float = 0.05) -> LoopTrace:
-    """Drive cable ``cable`` through ``setpoints_n``, each held ``hold_s``; returns the trace."""
+                      cable: int = 0, band_n: float = 0.05,
+                      on_cycle: Callable[[float], None] | None = None) -> LoopTrace:
+    """Drive cable ``cable`` through ``setpoints_n``, each held ``hold_s``; returns the trace.
+
+    ``on_cycle(t)`` (optional) is called every cycle with the time since the run started,
+    before the cycle reads anything (tests unplug devices or apply tip loads from it).
+    """
     servo_id = rig.servo_ids[cable]
     channel = rig.cables[cable]
     radius = rig.config.spool_radius_m
@@ -64,6 +70,7 @@ def run_tension_steps(rig: SimulatedRig, clock: ManualClock, controller: Tension
     latest: float | None = None
     latest_t = -np.inf
     trace = LoopTrace()
+    t_start = clock()
     for setpoint in setpoints_n:
         start = rig.tension_n(channel)
         t_step = clock()
@@ -71,6 +78,8 @@ def run_tension_steps(rig: SimulatedRig, clock: ManualClock, controller: Tension
         steps = int(round(hold_s * loop_hz))
         for _ in range(steps):
             clock.advance(dt)
+            if on_cycle is not None:
+                on_cycle(clock() - t_start)
             position = bus.read_states()[servo_id].position_rad * radius
             for reading in sensor.poll(0.0):
                 latest, latest_t = reading.tension_n, rig.now()

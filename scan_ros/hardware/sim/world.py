@@ -201,7 +201,7 @@ class SimulatedRig(ServoPlant, TensionSource):
     def servo_state(self, servo_id: int, now_s: float | None = None) -> ServoPlantState:
         with self._lock:
             servo = self._servo(servo_id)
-            self.advance(now_s)
+            self._current(now_s, max_age_s=0.02)  # the load needs a tension, not a fresh one
             tension = self._tensions[self.cables.index(servo.cable)]
             load = tension * self._radius / self.config.servo_stall_torque_nm
             return ServoPlantState(position_rad=servo.position_rad,
@@ -244,9 +244,9 @@ class SimulatedRig(ServoPlant, TensionSource):
         self._tensions = self._solver.solve(x)
         self._solved_at = self._t
 
-    def _current(self, now_s: float | None) -> None:
+    def _current(self, now_s: float | None, max_age_s: float = 0.0) -> None:
         self.advance(now_s)
-        if self._solved_at != self._t:
+        if self._t - self._solved_at > max_age_s:
             self._solve()
 
     def _index(self, channel: str) -> int:
