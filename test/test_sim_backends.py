@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from sim_fakes import FakeModel
 
@@ -73,7 +74,7 @@ def test_tension_sensor_samples_at_the_display_rate(rig):
     per_channel = [r for r in readings if r.channel == 'cable_a']
     assert 49 <= len(per_channel) <= 50
     stamps = [r.stamp_s for r in per_channel]
-    assert all(b - a == pytest.approx(0.02, abs=1e-6) for a, b in zip(stamps, stamps[1:]))
+    assert np.allclose(np.diff(stamps), 0.02, atol=1e-6)
     assert sensor.stats.frames == len(readings)
 
 

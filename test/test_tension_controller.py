@@ -7,8 +7,12 @@ import pytest
 from sim_fakes import FakeModel
 
 from scan_ros.config import ConfigError
-from scan_ros.control.tension_controller import (OVER_LIMIT, STALE, TensionController,
-                                                 TensionControllerConfig)
+from scan_ros.control.tension_controller import (
+    OVER_LIMIT,
+    STALE,
+    TensionController,
+    TensionControllerConfig,
+)
 from scan_ros.hardware.sim.config import SimRigConfig
 from scan_ros.hardware.sim.tension_loop import run_tension_steps, staircase
 from scan_ros.hardware.sim.world import ManualClock, SimulatedRig

@@ -11,8 +11,15 @@ from __future__ import annotations
 import math
 import time
 
-from scan_ros.hardware.interfaces import (DeviceError, PortLostError, ServoBus, ServoState,
-                                          TensionReading, TensionSensor, TensionStats)
+from scan_ros.hardware.interfaces import (
+    DeviceError,
+    PortLostError,
+    ServoBus,
+    ServoState,
+    TensionReading,
+    TensionSensor,
+    TensionStats,
+)
 from scan_ros.hardware.sim.world import SimulatedRig, shared_rig
 
 SERVO_DEVICE = 'servos'

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 
-class _ModelFailed(Exception):
+class _ModelFailedError(Exception):
     pass
 
 
@@ -152,7 +152,7 @@ class CableSolver:
         trial = self._stretch_tensions(frozen)
         try:
             shape = self._model_solve(trial, direction, self.shape)
-        except _ModelFailed:
+        except _ModelFailedError:
             self._hold(trial)
             return True
         s = self._shortening(shape)
@@ -181,7 +181,7 @@ class CableSolver:
                 try:
                     shape_new = self._model_solve(t_new, self.sliding, shape)
                     break
-                except _ModelFailed:
+                except _ModelFailedError:
                     step = step * 0.5 if np.any(step) else step
             else:
                 self._hold(self._stretch_tensions(self.shortening))
@@ -269,16 +269,16 @@ class CableSolver:
         except self._errors as exc:
             self.status.failures += 1
             self.status.last_error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise _ModelFailed() from exc
+            raise _ModelFailedError() from exc
         if not np.all(np.isfinite(np.asarray(shape.cable_lengths_m, dtype=float))):
             self.status.failures += 1
             self.status.last_error = 'model returned non-finite cable lengths'
-            raise _ModelFailed()
+            raise _ModelFailedError()
         return shape
 
     def _initial_shape(self) -> Any:
         try:
             return self._model_solve(np.zeros(2), 1, None)
-        except _ModelFailed:
+        except _ModelFailedError:
             raise RuntimeError(f'simulated rig: the model cannot solve the unloaded '
                                f'manipulator ({self.status.last_error})') from None

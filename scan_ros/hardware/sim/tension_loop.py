@@ -8,8 +8,8 @@ deterministic and needs no real time. Used by the tests and by bench/bench_simri
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 

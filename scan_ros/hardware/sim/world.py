@@ -22,8 +22,9 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -109,9 +110,9 @@ class SimulatedRig(ServoPlant, TensionSource):
         self._t = self._clock()
         self.model = model if model is not None else _build_model(cfg)
         self.cables = tuple(names.CABLE_NAMES)
-        self._servos = {
-            sid: _Servo(sid, cable, float(q0), float(q0))
-            for sid, cable, q0 in zip(cfg.servo_ids, self.cables, cfg.servo_initial_rad)}
+        starts = zip(cfg.servo_ids, self.cables, cfg.servo_initial_rad, strict=True)
+        self._servos = {sid: _Servo(sid, cable, float(q0), float(q0))
+                        for sid, cable, q0 in starts}
         self._radius = cfg.spool_radius_m
         self._slack = np.asarray(cfg.cable_slack_m, dtype=float)
         self._offset = np.asarray(cfg.tension_offset_n, dtype=float)
@@ -266,7 +267,7 @@ class SimulatedRig(ServoPlant, TensionSource):
     def tensions_n(self, now_s: float | None = None) -> dict[str, float]:
         with self._lock:
             self._current(now_s)
-            return {c: float(t) for c, t in zip(self.cables, self._tensions)}
+            return {c: float(t) for c, t in zip(self.cables, self._tensions, strict=True)}
 
     def measured_tension_n(self, channel: str, now_s: float | None = None) -> float:
         """What the load cell reads: truth + zero offset + Gaussian noise [N]."""
