@@ -1,0 +1,42 @@
+# Parameters of the simulated bench (ROS parameter file).
+#
+# --- simulated rig (owner: sim rig; docs/interfaces.md "Simulated rig") ---
+# The world behind every simulated device: read by the in-process sim backends
+# (scan_ros.hardware.sim) and by the virtual_bench executable. Cables in the order
+# cable_a, cable_b; servo i pulls cable i.
+sim:
+  ros__parameters:
+    servo_ids: [1, 2]
+    spool_radius_m: 0.01
+    servo_max_speed_rad_s: 5.76        # MX-28 no-load 55 rpm at 12 V
+    servo_position_gain_per_s: 80.0
+    servo_initial_rad: [0.0, 0.0]
+    servo_stall_torque_nm: 2.5
+    supply_voltage_v: 12.0
+    temperature_c: 38.0
+    cable_slack_m: [0.0, 0.0]          # 0 rad on the shaft = cable just taut
+    cable_stiffness_n_per_m: 3000.0    # 0.1 mm steel cable, ~0.5 m spool to anchor
+    tension_noise_n: 0.005
+    tension_offset_n: [0.0, 0.0]
+    noise_seed: 0
+    model_file: ''                     # the shipped config/scan_manipulator.yaml
+    youngs_modulus_pa: 0.0             # > 0: the world's true E differs from the nominal
+    friction_coefficient: -1.0         # >= 0: the world's true knot friction
+    tip_force_n: [0.0, 0.0, 0.0]
+    solve_tolerance_m: 1.0e-7
+    resolve_threshold_m: 5.0e-8
+    reversal_threshold_m: 1.0e-7
+    display_rate_hz: 50.0
+
+# The emulated devices of the virtual_bench executable.
+virtual_bench:
+  ros__parameters:
+    protocol: 1
+    baud: 1000000
+    return_delay_us: 0
+    loadcell_format: ascii_line
+    loadcell_rate_hz: 50.0
+    loadcell_unit: kg
+    link_dir: ''
+    ports_file: ''
+# --- end of simulated rig ---
