@@ -26,6 +26,7 @@ setup(
             'scan_model = scan_ros.cli.scan_model:main',
             'model_node = scan_ros.nodes.model_node:main',
             'scan_demo = scan_ros.cli.demo:main',
+            'virtual_bench = scan_ros.hardware.sim.virtual_bench:main',
         ],
     },
 )

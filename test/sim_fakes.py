@@ -36,8 +36,9 @@ class FakeModel:
         if max(tension_a_n, tension_b_n) > self.fail_above_n:
             raise FakeSolveError(f'fake model: tension above {self.fail_above_n} N')
         i = np.arange(1, self.n + 1)
-        loss = 1.0 - self.mu * sliding * i / self.n
-        ta, tb = tension_a_n * loss, tension_b_n * loss
+        slide = np.broadcast_to(np.asarray(sliding, dtype=float), (2,))
+        ta = tension_a_n * (1.0 - self.mu * slide[0] * i / self.n)
+        tb = tension_b_n * (1.0 - self.mu * slide[1] * i / self.n)
         fx = float(tip_force_n[0])
         moment = self.r * (ta - tb) + fx * (self.n - i + 1) * self.h + tip_moment_nm
         theta = moment / self.k

@@ -17,7 +17,6 @@ def rig():
     clock = ManualClock()
     world = SimulatedRig(SimRigConfig(cable_slack_m=[0.0, 0.02], display_rate_hz=50.0),
                          model=FakeModel(), clock=clock)
-    world.clock = clock
     return world
 
 

@@ -11,13 +11,28 @@ from sim_fakes import FakeModel
 from scan_ros.config import ConfigError
 from scan_ros.hardware.sim.config import SimRigConfig
 from scan_ros.hardware.sim.world import ManualClock, SimulatedRig
+from scan_ros.model import ScanModel, load_parameters
 
 
-def make_rig(model=None, **cfg):
-    clock = ManualClock()
-    cfg.setdefault('cable_slack_m', [0.0, 0.02])  # cable b slack: a alone bends the tip
-    rig = SimulatedRig(SimRigConfig(**cfg), model=model or FakeModel(), clock=clock)
-    return rig, clock
+@pytest.fixture(params=['scan', 'fake'])
+def model_kind(request):
+    """Physics tests run on the paper's model and on the fast explicit stand-in."""
+    return request.param
+
+
+@pytest.fixture
+def make_rig(model_kind):
+    def make(model=None, **cfg):
+        clock = ManualClock()
+        cfg.setdefault('cable_slack_m', [0.0, 0.02])  # cable b slack: a alone bends the tip
+        if model is None and model_kind == 'scan':
+            model = SCAN_MODEL
+        rig = SimulatedRig(SimRigConfig(**cfg), model=model or FakeModel(), clock=clock)
+        return rig, clock
+    return make
+
+
+SCAN_MODEL = ScanModel(load_parameters())
 
 
 def pull(rig, clock, goal_rad, servo_id=1, settle_s=1.0):
@@ -27,7 +42,7 @@ def pull(rig, clock, goal_rad, servo_id=1, settle_s=1.0):
     return rig.tension_n(rig.cable_of(servo_id))
 
 
-def test_servo_moves_with_finite_speed_and_only_with_torque():
+def test_servo_moves_with_finite_speed_and_only_with_torque(make_rig):
     rig, clock = make_rig(servo_max_speed_rad_s=2.0, servo_position_gain_per_s=50.0)
     rig.set_goal_rad(1, 1.0)
     clock.advance(0.1)
@@ -47,13 +62,13 @@ def test_servo_moves_with_finite_speed_and_only_with_torque():
     assert rig.servo_state(1).position_rad == pytest.approx(1.0, abs=1e-6)
 
 
-def test_spool_turns_angle_into_cable_displacement():
+def test_spool_turns_angle_into_cable_displacement(make_rig):
     rig, clock = make_rig(spool_radius_m=0.008, cable_slack_m=[0.001, 0.02])
     pull(rig, clock, 0.5)
     assert rig.displacements_m()[0] == pytest.approx(0.5 * 0.008 - 0.001, abs=1e-9)
 
 
-def test_tension_rises_monotonically_with_pull_and_bends_further():
+def test_tension_rises_monotonically_with_pull_and_bends_further(make_rig):
     rig, clock = make_rig(cable_slack_m=[0.0005, 0.02])
     tensions, bends = [], []
     for goal in np.linspace(0.0, 0.4, 21):
@@ -67,7 +82,7 @@ def test_tension_rises_monotonically_with_pull_and_bends_further():
     assert bends[-1] > np.radians(20)
 
 
-def test_slack_cable_reads_zero_and_release_returns_to_zero():
+def test_slack_cable_reads_zero_and_release_returns_to_zero(make_rig):
     rig, clock = make_rig(cable_slack_m=[0.002, 0.02], tension_noise_n=0.0)
     assert pull(rig, clock, 0.15) == 0.0                   # 1.5 mm of 2 mm slack taken up
     assert rig.measured_tension_n('cable_a') == 0.0
@@ -77,7 +92,7 @@ def test_slack_cable_reads_zero_and_release_returns_to_zero():
     assert rig.shape().bending_angle_rad == pytest.approx(0.0, abs=1e-9)
 
 
-def test_noise_and_offset_on_the_measured_tension_only():
+def test_noise_and_offset_on_the_measured_tension_only(make_rig):
     rig, clock = make_rig(tension_noise_n=0.01, tension_offset_n=[0.2, 0.0])
     pull(rig, clock, 0.3)
     true = rig.tension_n('cable_a')
@@ -87,7 +102,7 @@ def test_noise_and_offset_on_the_measured_tension_only():
     assert samples.std() == pytest.approx(0.01, rel=0.2)
 
 
-def test_friction_gives_hysteresis_without_a_jump_at_reversal():
+def test_friction_gives_hysteresis_without_a_jump_at_reversal(make_rig):
     rig, clock = make_rig()
     up = pull(rig, clock, 0.3)
     k = rig.config.cable_stiffness_n_per_m
@@ -105,7 +120,7 @@ def test_friction_gives_hysteresis_without_a_jump_at_reversal():
     assert rig.solver_status.sliding == 1
 
 
-def test_antagonistic_cables_bend_opposite_ways():
+def test_antagonistic_cables_bend_opposite_ways(make_rig):
     rig, clock = make_rig(cable_slack_m=[0.0, 0.0])
     ta = pull(rig, clock, 0.2, servo_id=1)
     tip_a = rig.shape().tip_position_m
@@ -120,7 +135,7 @@ def test_antagonistic_cables_bend_opposite_ways():
     assert rig.shape().tip_position_m[0] < 0
 
 
-def test_tip_force_deflects_the_tip_and_loads_the_cables():
+def test_tip_force_deflects_the_tip_and_loads_the_cables(make_rig):
     rig, clock = make_rig(cable_slack_m=[0.02, 0.02])  # both cables slack: the stage alone
     rig.set_tip_force((0.05, 0.0, 0.0))
     clock.advance(0.01)
@@ -128,7 +143,7 @@ def test_tip_force_deflects_the_tip_and_loads_the_cables():
     assert rig.tension_n('cable_a') == 0.0 and rig.tension_n('cable_b') == 0.0
     assert np.allclose(rig.tip_force_n, [0.05, 0.0, 0.0])
     rig.set_tip_force((0.0, 0.0, 0.0))
-    assert rig.shape().tip_position_m[0] == pytest.approx(0.0, abs=1e-12)
+    assert rig.shape().tip_position_m[0] == pytest.approx(0.0, abs=1e-7)
     with pytest.raises(ValueError):
         rig.set_tip_force((np.nan, 0.0, 0.0))
 
@@ -141,7 +156,7 @@ def test_tip_force_deflects_the_tip_and_loads_the_cables():
     assert rig.shape().tip_position_m[0] > 0.0
 
 
-def test_a_failing_model_holds_the_shape_and_reports():
+def test_a_failing_model_holds_the_shape_and_reports(make_rig):
     rig, clock = make_rig(model=FakeModel(fail_above_n=2.0))
     below = pull(rig, clock, 0.2)
     assert below < 2.0
@@ -157,7 +172,7 @@ def test_a_failing_model_holds_the_shape_and_reports():
     assert not status.held and status.last_error == '' and status.converged
 
 
-def test_unchanged_inputs_are_not_resolved():
+def test_unchanged_inputs_are_not_resolved(make_rig):
     rig, clock = make_rig()
     pull(rig, clock, 0.3)
     solves = rig.solver_status.model_solves
@@ -168,7 +183,7 @@ def test_unchanged_inputs_are_not_resolved():
     assert rig.solver_status.model_solves == solves
 
 
-def test_servo_plant_and_tension_source_interfaces():
+def test_servo_plant_and_tension_source_interfaces(make_rig):
     rig, clock = make_rig()
     state = rig.update(1, 0.3, True, now_s=0.0)
     assert state.position_rad == 0.0
@@ -182,6 +197,25 @@ def test_servo_plant_and_tension_source_interfaces():
         rig.update(7, 0.0, True, now_s=3.0)
     with pytest.raises(KeyError, match='no cable'):
         rig.tension_n('cable_c')
+
+
+def test_true_parameters_may_differ_from_the_nominal_ones():
+    nominal = load_parameters()
+    soft = SimulatedRig(SimRigConfig(youngs_modulus_pa=0.8 * nominal.youngs_modulus_pa,
+                                     friction_coefficient=0.0, cable_slack_m=[0.0, 0.02]),
+                        clock=ManualClock())
+    assert soft.model.params.youngs_modulus_pa == pytest.approx(0.8 * nominal.youngs_modulus_pa)
+    assert soft.model.params.friction_coefficient == 0.0
+    stock = SimulatedRig(SimRigConfig(cable_slack_m=[0.0, 0.02]), clock=ManualClock())
+    assert stock.model.params.youngs_modulus_pa == nominal.youngs_modulus_pa
+    bends = []
+    for rig in (stock, soft):
+        rig.set_torque(1, True)
+        rig.set_goal_rad(1, 0.25)
+        rig.clock.advance(1.0)
+        bends.append((rig.tension_n('cable_a'), rig.shape().bending_angle_rad))
+    # the softer, frictionless truth bends further per newton
+    assert bends[1][1] / bends[1][0] > 1.2 * bends[0][1] / bends[0][0]
 
 
 def test_bad_configuration_is_one_line_error():

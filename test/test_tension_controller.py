@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sim_fakes import FakeModel
 
 from scan_ros.config import ConfigError
 from scan_ros.control.tension_controller import (
@@ -18,11 +17,11 @@ from scan_ros.hardware.sim.tension_loop import run_tension_steps, staircase
 from scan_ros.hardware.sim.world import ManualClock, SimulatedRig
 
 
-def sim_rig(model=None):
+def sim_rig(**cfg):
+    """The shipped simulated rig (paper's model) with cable b slack, on a manual clock."""
     clock = ManualClock()
-    rig = SimulatedRig(SimRigConfig(cable_slack_m=[0.0, 0.02]),
-                       model=model or FakeModel(joint_stiffness_nm=0.03), clock=clock)
-    return rig, clock
+    cfg.setdefault('cable_slack_m', [0.0, 0.02])
+    return SimulatedRig(SimRigConfig(**cfg), clock=clock), clock
 
 
 def test_paper_protocol_settles_within_band_without_overshoot():

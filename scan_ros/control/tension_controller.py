@@ -11,7 +11,10 @@ rate (``bandwidth_per_s``) whatever the stiffness is. The stiffness changes a lo
 reversal, zero while the cable is slack), so it is estimated online from the motion: secants of
 (displacement, tension) over at least ``estimator_travel_m`` of travel. A rise of the estimate
 is taken at once, a fall only gradually (a slack stretch must not leave a high gain behind when
-the cable goes taut). The goal never leads the measured position by more than
+the cable goes taut), and after each reversal of the motion the estimate starts again from
+the stiff stick value. Secants use the position where each new reading arrived (a reading
+is new when ``tension_age_s`` went down; pass the age for the best estimate). The goal never
+leads the measured position by more than
 ``max_lead_m``, and moves no faster than ``max_speed_m_s``.
 
 Safety contract (the servo node additionally enforces its own rules):
@@ -43,7 +46,7 @@ class TensionControllerConfig:
     """Gains and limits of the tension controller (one instance per cable)."""
 
     bandwidth_per_s: float = setting(
-        14.0, 'rate at which the tension error decays while tracking [1/s]', low=0.1, high=200.0)
+        18.0, 'rate at which the tension error decays while tracking [1/s]', low=0.1, high=200.0)
     max_speed_m_s: float = setting(0.01, 'top cable speed the controller commands [m/s]',
                                    low=1e-5, high=1.0)
     deadband_n: float = setting(0.008, 'tension error within which the goal stops moving [N]',
@@ -59,7 +62,8 @@ class TensionControllerConfig:
         8000.0, 'highest cable stiffness the estimate may take (sets the lowest gain) [N/m]',
         low=1.0, high=1e8)
     stiffness_initial_n_per_m: float = setting(
-        3000.0, 'stiffness estimate before any motion has been seen [N/m]', low=1.0, high=1e8)
+        3000.0, 'stiffness assumed at the start and after each reversal, when the knots '
+        'stick (about the cable alone) [N/m]', low=1.0, high=1e8)
     estimator_travel_m: float = setting(
         4e-5, 'travel between two stiffness secants [m]', low=1e-7, high=0.01)
     estimator_fall_fraction: float = setting(
@@ -108,6 +112,8 @@ class TensionController:
         self._anchor: tuple[float, float] | None = None
         self._last_age = math.inf
         self._reading_position = 0.0
+        self._direction = 0   # sign of the last tracking motion (+1 pull)
+        self._travel_start = 0.0
 
     @property
     def goal_m(self) -> float:
@@ -124,6 +130,8 @@ class TensionController:
         self._anchor = None
         self._last_age = math.inf
         self._reading_position = float(position_m)
+        self._direction = 0
+        self._travel_start = float(position_m)
         self._stiffness = self.config.stiffness_initial_n_per_m
         self.state = HOLDING
         self.settled = False
@@ -155,15 +163,25 @@ class TensionController:
             return self.hold(position_m)
         if tension_age_s < self._last_age or tension_age_s == 0.0:
             self._reading_position = float(position_m)  # a new reading
+            self._estimate(position_m, tension_n)
         self._last_age = tension_age_s
         setpoint = min(max(float(setpoint_n), 0.0), cfg.max_setpoint_n)
-        self._estimate(position_m, tension_n)
         error = setpoint - tension_n
         self.settled = abs(error) <= cfg.settle_band_n
         if abs(error) <= cfg.deadband_n:
             self.state = HOLDING
             return self._goal
         self.state = TRACKING
+        direction = 1 if error > 0 else -1
+        if direction != self._direction:
+            # A reversal after real travel: the routing knots stick and the cable alone is
+            # felt, far stiffer than while sliding; assume so until the motion measures
+            # otherwise. (After a wiggle the stick zone is as short as the wiggle.)
+            if abs(position_m - self._travel_start) > cfg.estimator_travel_m:
+                self._stiffness = max(self._stiffness, cfg.stiffness_initial_n_per_m)
+                self._anchor = None
+            self._direction = direction
+            self._travel_start = position_m
         speed = cfg.bandwidth_per_s * error / self._stiffness
         speed = max(-cfg.max_speed_m_s, min(cfg.max_speed_m_s, speed))
         goal = self._goal + speed * dt

@@ -43,7 +43,7 @@ class SolverStatus:
     converged: bool = True          # the last solve met the tolerance
     residual_m: float = 0.0         # max |g| of the last solve
     stuck: bool = False             # knots sticking after a reversal
-    sliding: int = 1                # direction given to the model
+    sliding: int = 1                # friction direction of the loaded cable (+1 pulled)
     held: bool = False              # the last shape was kept because the model failed
     details: dict[str, Any] = field(default_factory=dict)
 
@@ -87,7 +87,8 @@ class CableSolver:
         self.x = np.zeros(2)
         self._inputs_changed = True
         self._compliance = np.diag([1e-3, 1e-3])   # dS/dT estimate [m/N], refined by Broyden
-        self.sliding = 1
+        self.sliding = 1                            # direction of the loaded cable's knots
+        self._dominant = 0                          # the loaded cable
         self._direction = np.ones(2, dtype=int)     # per-cable motion direction (hysteretic)
         self._extreme = np.zeros(2)                 # farthest x in that direction
         self._frozen: np.ndarray | None = None      # S of the frozen shape while stuck
@@ -116,9 +117,10 @@ class CableSolver:
             return self.tensions.copy()
         self.x = x
         self._inputs_changed = False
-        # the loaded cable sets the friction direction; with both slack, the one nearer taut
+        # the loaded cable's knots stick or slip; with both slack, the one nearer taut counts
         dominant = int(np.argmax(self.tensions)) if np.any(self.tensions > 0) else \
             int(np.argmax(x - self.shortening))
+        self._dominant = dominant
         direction = int(self._direction[dominant])
         if self._frozen is None and direction != self.sliding:
             if self.tensions[dominant] > 0.0 and self.shape is not None:
@@ -262,9 +264,12 @@ class CableSolver:
     def _model_solve(self, t: np.ndarray, sliding: int, initial: Any) -> Any:
         self.status.model_solves += 1
         try:
+            # the loaded cable slides as the stick/slip logic says, the other as it moves
+            slide = self._direction.astype(float)
+            slide[self._dominant] = sliding
             shape = self.model.solve(tension_a_n=float(t[0]), tension_b_n=float(t[1]),
                                      tip_force_n=tuple(self.tip_force),
-                                     tip_moment_nm=self.tip_moment, sliding=int(sliding),
+                                     tip_moment_nm=self.tip_moment, sliding=tuple(slide),
                                      initial=initial)
         except self._errors as exc:
             self.status.failures += 1

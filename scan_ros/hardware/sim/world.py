@@ -128,6 +128,11 @@ class SimulatedRig(ServoPlant, TensionSource):
         self._solve()
 
     # ------------------------------------------------------------------ time
+    @property
+    def clock(self) -> Callable[[], float]:
+        """The world's clock (a :class:`ManualClock` in deterministic tests)."""
+        return self._clock
+
     def now(self) -> float:
         """The world's time on its clock [s]."""
         with self._lock:
