@@ -27,6 +27,7 @@ setup(
             'model_node = scan_ros.nodes.model_node:main',
             'scan_demo = scan_ros.cli.demo:main',
             'virtual_bench = scan_ros.hardware.sim.virtual_bench:main',
+            'sim_rig_node = scan_ros.nodes.sim_rig_node:main',
         ],
     },
 )

@@ -207,7 +207,7 @@ class SimulatedRig(ServoPlant, TensionSource):
     def servo_state(self, servo_id: int, now_s: float | None = None) -> ServoPlantState:
         with self._lock:
             servo = self._servo(servo_id)
-            self._current(now_s, max_age_s=0.02)  # the load needs a tension, not a fresh one
+            self._current(now_s, max_age_s=0.1)  # the load needs a tension, not a fresh one
             tension = self._tensions[self.cables.index(servo.cable)]
             load = tension * self._radius / self.config.servo_stall_torque_nm
             return ServoPlantState(position_rad=servo.position_rad,
