@@ -91,8 +91,8 @@ def dynamixel_bus(rig: SimulatedRig, cfg: VirtualBenchConfig, link: str | None) 
     """The servo helper's Dynamixel emulator, its shafts driven by the rig."""
     from scan_ros.hardware.dynamixel.emulator import DynamixelEmulator
 
-    return DynamixelEmulator(plant=rig, servo_ids=rig.servo_ids, protocol=cfg.protocol,
-                             baud=cfg.baud, return_delay_us=cfg.return_delay_us,
+    return DynamixelEmulator(protocol=f'{cfg.protocol}.0', servo_ids=rig.servo_ids, plant=rig,
+                             baud_rate=cfg.baud, return_delay_s=cfg.return_delay_us * 1e-6,
                              link_path=link)
 
 
