@@ -167,9 +167,19 @@ def test_a_failing_model_holds_the_shape_and_reports(make_rig):
     assert rig.shape().bending_angle_rad == bend     # last good shape kept
     t2 = pull(rig, clock, 0.35)
     assert t2 > t1 > below                           # the stretch still reads more pull
-    assert pull(rig, clock, 0.1) < 2.0
+    # a model that keeps failing is retried after a back-off, not on every call
+    solves = rig.solver_status.model_solves
+    for i in range(60):
+        pull(rig, clock, 0.35 + 0.001 * i, settle_s=0.01)
+    assert rig.solver_status.held
+    assert rig.solver_status.model_solves - solves < 60
+    for _ in range(20):  # back below the failing range: it recovers within the back-off
+        tension = pull(rig, clock, 0.1, settle_s=0.01)
+        if not rig.solver_status.held:
+            break
     status = rig.solver_status
     assert not status.held and status.last_error == '' and status.converged
+    assert tension < 2.0
 
 
 def test_unchanged_inputs_are_not_resolved(make_rig):

@@ -18,7 +18,8 @@ tension-displacement loop a continuous hysteresis instead of a jump at each reve
 
 A failed model solve (``SolveError``) never propagates: the solver freezes the last good
 shape (tension from the stretch alone, so pulling still raises the tension) and records the
-error; the next inputs are tried afresh.
+error; it retries the model after a back-off of 1, 3, 7, then 15 calls, so a model that
+keeps failing cannot stall the devices that ask the world.
 """
 
 from __future__ import annotations
@@ -86,6 +87,8 @@ class CableSolver:
         self._good_tensions = np.zeros(2)
         self.x = np.zeros(2)
         self._inputs_changed = True
+        self._skip = 0                              # calls to hold before retrying the model
+        self._backoff = 0
         self._compliance = np.diag([1e-3, 1e-3])   # dS/dT estimate [m/N], refined by Broyden
         self.sliding = 1                            # direction of the loaded cable's knots
         self._dominant = 0                          # the loaded cable
@@ -117,6 +120,11 @@ class CableSolver:
             return self.tensions.copy()
         self.x = x
         self._inputs_changed = False
+        if self._skip > 0:  # the model failed lately: hold for a few calls before retrying
+            self._skip -= 1
+            self.tensions = self._stretch_tensions(self.shortening)
+            self._inputs_changed = True
+            return self.tensions.copy()
         # the loaded cable's knots stick or slip; with both slack, the one nearer taut counts
         dominant = int(np.argmax(self.tensions)) if np.any(self.tensions > 0) else \
             int(np.argmax(x - self.shortening))
@@ -178,7 +186,7 @@ class CableSolver:
                 self._accept(t, shape, s, g)
                 return
             step = self._newton_step(t, g)
-            for _attempt in range(4):  # backtrack toward t when the model fails
+            for _attempt in range(3):  # backtrack toward t when the model fails
                 t_new = np.maximum(0.0, t + step)
                 try:
                     shape_new = self._model_solve(t_new, self.sliding, shape)
@@ -247,6 +255,7 @@ class CableSolver:
         self.status.residual_m = float(np.max(np.abs(g)))
         self.status.held = False
         self.status.sliding = self.sliding
+        self._backoff = 0
         if converged:
             self.status.last_error = ''
 
@@ -256,7 +265,9 @@ class CableSolver:
         self.status.held = True
         self.status.converged = False
         self.status.residual_m = 0.0
-        self._inputs_changed = True  # retry the model on the next call
+        self._inputs_changed = True  # retry the model, after a back-off of calls
+        self._backoff = min(2 * self._backoff + 1, 15)
+        self._skip = self._backoff
 
     def _shortening(self, shape: Any) -> np.ndarray:
         return self.straight - np.asarray(shape.cable_lengths_m, dtype=float).reshape(2)
