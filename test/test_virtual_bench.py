@@ -107,3 +107,39 @@ def test_a_failing_device_stops_the_ones_already_made():
     with pytest.raises(OSError, match='no more ptys'):
         bench.start()
     assert bench.devices == {}
+
+
+def test_real_serial_backend_reads_the_rig_through_the_emulated_displays(tmp_path):
+    """The load-cell emulators on the bench, read by SerialTensionSensor (pyserial)."""
+    from scan_ros.hardware.loadcell.config import SerialTensionConfig
+    from scan_ros.hardware.loadcell.serial_sensor import SerialTensionSensor
+
+    rig = SimulatedRig(SimRigConfig(cable_slack_m=[0.0, 0.02], tension_noise_n=0.002),
+                       model=FakeModel())
+    cfg = VirtualBenchConfig(link_dir=str(tmp_path), loadcell_rate_hz=100.0)
+    bench = VirtualBench(rig, cfg, servo_factory=fake_servo_bus)
+    ports = bench.start()
+    sensor = SerialTensionSensor(SerialTensionConfig(ports=[ports['cable_a'], ports['cable_b']],
+                                                     unit='kg'))
+    try:
+        sensor.open()
+
+        def latest(channel: str, seconds: float = 0.5) -> float:
+            values = []
+            deadline = rig.now() + seconds
+            while rig.now() < deadline:
+                values += [r.tension_n for r in sensor.poll(0.05) if r.channel == channel]
+            assert values, f'no reading from {channel}'
+            return values[-1]
+
+        assert latest('cable_a') == pytest.approx(0.0, abs=0.05)
+        rig.set_torque(1, True)
+        rig.set_goal_rad(1, 0.25)
+        pulled = latest('cable_a', 1.0)
+        assert pulled > 1.0
+        # the display shows kg with 3 decimals: 0.01 N resolution, plus the cell's noise
+        assert pulled == pytest.approx(rig.tension_n('cable_a'), abs=0.03)
+        assert latest('cable_b') == pytest.approx(0.0, abs=0.05)
+    finally:
+        sensor.close()
+        bench.stop()
