@@ -143,3 +143,22 @@ def test_real_serial_backend_reads_the_rig_through_the_emulated_displays(tmp_pat
     finally:
         sensor.close()
         bench.stop()
+
+
+@pytest.mark.parametrize('text, expected', [
+    (None, 'no such file'),
+    ('sim:\n  ros__parameters:\n    spool_radius_m: -1.0\n', 'spool_radius_m'),
+    ('virtual_bench:\n  ros__parameters:\n    protocol: 3\n', 'protocol'),
+])
+def test_cli_bad_config_is_one_line(tmp_path, text, expected):
+    import subprocess
+    import sys
+
+    path = tmp_path / 'bench.yaml'
+    if text is not None:
+        path.write_text(text)
+    proc = subprocess.run([sys.executable, '-m', 'scan_ros.hardware.sim.virtual_bench',
+                           '--config', str(path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('virtual_bench: ') and expected in lines[0]
