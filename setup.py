@@ -28,6 +28,8 @@ setup(
             'scan_demo = scan_ros.cli.demo:main',
             'virtual_bench = scan_ros.hardware.sim.virtual_bench:main',
             'sim_rig_node = scan_ros.nodes.sim_rig_node:main',
+            'camera_node = scan_ros.nodes.camera_node:main',
+            'camera_calibrate = scan_ros.cli.camera_calibrate:main',
             'tension_node = scan_ros.nodes.tension_node:main',
         ],
     },
