@@ -31,6 +31,7 @@ setup(
             'camera_node = scan_ros.nodes.camera_node:main',
             'camera_calibrate = scan_ros.cli.camera_calibrate:main',
             'tension_node = scan_ros.nodes.tension_node:main',
+            'servo_node = scan_ros.nodes.servo_node:main',
         ],
     },
 )
