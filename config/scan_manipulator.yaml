@@ -32,4 +32,4 @@ cables: [1.0, -1.0]           # lateral side of cable a and b (+1 = +x side)
 knot_every: 2                 # cable passes a routing knot every other disk ...
 first_knot: 1                 # ... starting at disk 1 (so the knots are disks 1, 3, ..., 19)
 strain_limit: 0.05            # design peak strain of nitinol
-cable_axial_stiffness_n: 785.0  # E*A of the 0.1 mm stainless cable (200 GPa * 7.85e-9 m^2)
+cable_axial_stiffness_n: 1571.0  # E*A of the 0.1 mm stainless cable (200 GPa * 7.85e-9 m^2)

@@ -55,7 +55,7 @@ class ManipulatorParameters:
     knot_every: int = 2
     first_knot: int = 1
     strain_limit: float = 0.05
-    cable_axial_stiffness_n: float = 785.0
+    cable_axial_stiffness_n: float = 1571.0
     extra: dict = field(default_factory=dict, compare=False)
 
     def replace(self, **changes: Any) -> ManipulatorParameters:
