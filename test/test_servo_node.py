@@ -179,3 +179,26 @@ def test_backend_sim_without_a_bus_and_bad_parameters_are_one_line_errors(ros_co
     with pytest.raises(ConfigError, match='safe_position_rad'):
         ServoNode(context=ros_context, bus=PlantBus(), parameter_overrides=[
             Parameter('safe_position_rad', value=2.0)])
+
+
+def test_tension_controller_parameters_are_declared(ros_context):
+    """The controller's settings are ROS parameters (tension_control.*) with ranges."""
+    from rclpy.parameter import Parameter
+
+    from scan_ros.hardware.sim.backends import SimServoBus
+    from scan_ros.hardware.sim.world import SimulatedRig
+    from scan_ros.nodes.servo_node import ServoNode
+
+    bus = SimServoBus(rig=SimulatedRig())
+    node = ServoNode(bus=bus, context=ros_context, parameter_overrides=[
+        Parameter('backend', value='sim'),
+        Parameter('tension_control.max_speed_m_s', value=0.004)])
+    try:
+        assert node.get_parameter('tension_control.max_speed_m_s').value == 0.004
+        desc = node.describe_parameter('tension_control.max_speed_m_s')
+        assert desc.floating_point_range
+        result = node.set_parameters([Parameter('tension_control.deadband_n', value=0.01)])[0]
+        assert not result.successful and 'restart' in result.reason
+    finally:
+        node.shutdown()
+        node.destroy_node()

@@ -429,7 +429,9 @@ class ServoLoop:
             if not ch.controller_fresh:
                 ch.controller.reset(pos * radius)
                 ch.controller_fresh = True
-            extra = {'tension_age_s': now - ch.tension_at} if ch.controller_takes_age else {}
+            # the reading may be newer than this cycle's clock sample: age >= 0
+            age = max(0.0, now - ch.tension_at)
+            extra = {'tension_age_s': age} if ch.controller_takes_age else {}
             target = ch.controller.update(ch.setpoint_n, ch.tension_n, pos * radius, dt,
                                           **extra) / radius
         elif ch.mode == TENSION:
@@ -589,7 +591,7 @@ class ServoLoop:
                           hardware_errors=', '.join(st.errors) or 'none')
         values['tension_n'] = 'unknown' if ch.tension_n is None else f'{ch.tension_n:.3f}'
         if ch.tension_at is not None:
-            values['tension_age_s'] = f'{now - ch.tension_at:.3f}'
+            values['tension_age_s'] = f'{max(0.0, now - ch.tension_at):.3f}'
         if ch.setpoint_n is not None:
             values['setpoint_n'] = f'{ch.setpoint_n:.3f}'
         values['goals_clamped'] = ch.clamped

@@ -54,14 +54,14 @@ class _Log:
         self._log.error(self._fmt(msg, args))
 
 
-def default_controller_factory() -> Callable[[], object] | None:
-    """TensionController from scan_ros.control.tension_controller, if it is installed."""
-    try:
-        from scan_ros.control import tension_controller as tc
-    except ImportError:
-        return None
-    config_cls = getattr(tc, 'TensionControllerConfig', None)
-    return lambda: tc.TensionController(config_cls() if config_cls else None)
+CONTROL_PREFIX = 'tension_control.'
+
+
+def default_controller_factory(node: Node) -> Callable[[], object]:
+    """TensionController configured by the node's ``tension_control.*`` parameters."""
+    from scan_ros.control.tension_controller import TensionController, TensionControllerConfig
+    config = declare_config(node, TensionControllerConfig, prefix=CONTROL_PREFIX)
+    return lambda: TensionController(config)
 
 
 def make_bus(config: ServoNodeConfig, logger) -> ServoBus:
@@ -87,7 +87,7 @@ class ServoNode(Node):
         log = _Log(self.get_logger())
         self.bus = bus if bus is not None else make_bus(self.config, log)
         if controller_factory is _DEFAULT:
-            controller_factory = default_controller_factory()
+            controller_factory = default_controller_factory(self)
         self.loop = ServoLoop(self.bus, self.config, list(self.config.servo_names),
                               list(self.config.cable_names), controller_factory, log=log)
         self.failure: str | None = None
@@ -216,6 +216,10 @@ class ServoNode(Node):
         return serve
 
     def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name.startswith(CONTROL_PREFIX):
+                return SetParametersResult(
+                    successful=False, reason=f'{p.name} is read at start-up: restart servo_node')
         result = validate_changes(ServoNodeConfig, params)
         if not result.successful:
             return result
