@@ -66,7 +66,7 @@ def test_a_bad_parameter_file_is_a_one_line_error(tmp_path):
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 2
     lines = [line for line in err.splitlines() if line.strip()]
-    assert lines == ['servo_node: baud_rate: 250000 is not a rate dynamixel_sdk supports '
+    assert lines == ['servo_node: error: baud_rate: 250000 is not a rate dynamixel_sdk supports '
                      '(9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, '
                      '921600, 1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)']
 

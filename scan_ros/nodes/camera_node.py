@@ -15,6 +15,7 @@ built-in simulated camera, ``shape_source=`` (a callable returning the current S
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,11 +23,9 @@ from typing import Any
 
 import cv2
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from nav_msgs.msg import Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.time import Time
@@ -45,6 +44,7 @@ from scan_ros.hardware.camera.sim import (
 from scan_ros.hardware.camera.source import CameraError, FrameGrabber, FrameSource, quiet_opencv
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.parameters import declare_config, validate_changes
+from scan_ros.nodes.runner import run_node
 from scan_ros.tracking.annotate import annotate
 from scan_ros.tracking.calibration import PlaneCalibration
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig, TrackResult
@@ -322,23 +322,11 @@ class CameraNode(Node):
         super().destroy_node()
 
 
-def main(args=None) -> None:
+def main(args: list[str] | None = None) -> int:
     quiet_opencv()
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = CameraNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as exc:
-        print(f'camera_node: error: {exc}')
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node('camera_node', CameraNode, args)
+
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -9,14 +9,13 @@ the node keeps running; predicted strain near the limit is WARN, past it ERROR.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Point, PointStamped, Pose, PoseArray, PoseStamped, WrenchStamped
 from nav_msgs.msg import Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -24,10 +23,11 @@ from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
 from scan_ros import names
-from scan_ros.config import ConfigError, setting
+from scan_ros.config import setting
 from scan_ros.model import ScanModel, Shape, SolveError, load_parameters
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.parameters import declare_config
+from scan_ros.nodes.runner import run_node
 
 
 @dataclass
@@ -228,21 +228,10 @@ class ModelNode(Node):
         self.diagnostics.publish([self.health()])
 
 
-def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ModelNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as exc:
-        print(f'model_node: error: {exc}')
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args: list[str] | None = None) -> int:
+    return run_node('model_node', ModelNode, args)
+
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -15,9 +15,7 @@ import threading
 import time
 from collections.abc import Callable
 
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -30,6 +28,7 @@ from scan_ros.hardware.dynamixel.config import DynamixelConfig
 from scan_ros.hardware.interfaces import ServoBus
 from scan_ros.nodes import diagnostics
 from scan_ros.nodes.parameters import declare_config, validate_changes
+from scan_ros.nodes.runner import run_node
 
 _LEVELS = {OK: diagnostics.OK, WARN: diagnostics.WARN, ERROR: diagnostics.ERROR}
 _DEFAULT = object()
@@ -215,6 +214,10 @@ class ServoNode(Node):
             return response
         return serve
 
+    def exit_message(self) -> str | None:
+        """The fault that ended the node, if any (printed by the runner on exit)."""
+        return self.failure
+
     def _on_set_parameters(self, params) -> SetParametersResult:
         for p in params:
             if p.name.startswith(CONTROL_PREFIX):
@@ -258,30 +261,9 @@ def run(args: list[str] | None = None, *, bus: ServoBus | None = None, context=N
 
     Returns the exit code (0 normal, 1 crash or device error, 2 bad configuration).
     """
-    rclpy.init(args=args, context=context)
-    node, code = None, 0
-    try:
-        node = ServoNode(bus=bus, controller_factory=controller_factory, context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as exc:
-        print(f'servo_node: {exc}', file=sys.stderr)
-        code = 2
-    except Exception as exc:  # noqa: BLE001 - one line, no traceback, torque off below
-        print(f'servo_node: {type(exc).__name__}: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            node.shutdown()
-            if node.failure:
-                print(f'servo_node: {node.failure}', file=sys.stderr)
-                code = 1
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
-    return code
+    def build(**kwargs) -> ServoNode:
+        return ServoNode(bus=bus, controller_factory=controller_factory, **kwargs)
+    return run_node('servo_node', build, args, context=context)
 
 
 def main(args: list[str] | None = None) -> int:

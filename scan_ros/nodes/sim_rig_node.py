@@ -10,20 +10,20 @@ executable, so the experiments can load the tip of a virtual bench over ROS.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
-import rclpy
 from geometry_msgs.msg import WrenchStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from scan_ros import names
-from scan_ros.config import ConfigError, config_path, load_section, setting
+from scan_ros.config import config_path, load_section, setting
 from scan_ros.hardware.sim.config import load_sim_config
 from scan_ros.hardware.sim.virtual_bench import SECTION, VirtualBench, VirtualBenchConfig
 from scan_ros.hardware.sim.world import SimulatedRig, shared_rig
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.parameters import declare_config
+from scan_ros.nodes.runner import run_node
 
 
 @dataclass
@@ -106,22 +106,10 @@ class SimRigNode(Node):
             self.bench = None
 
 
-def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimRigNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as exc:
-        print(f'sim_rig_node: {exc}')
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args: list[str] | None = None) -> int:
+    return run_node('sim_rig_node', SimRigNode, args)
+
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

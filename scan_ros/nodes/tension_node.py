@@ -16,10 +16,7 @@ import sys
 import threading
 import time
 
-import rclpy
 from builtin_interfaces.msg import Time
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -33,6 +30,7 @@ from scan_ros.hardware.loadcell.serial_sensor import SerialTensionSensor
 from scan_ros.nodes import diagnostics
 from scan_ros.nodes.diagnostics import DiagnosticsPublisher, status
 from scan_ros.nodes.parameters import declare_config, validate_changes
+from scan_ros.nodes.runner import run_node
 
 
 class _ChannelTrack:
@@ -241,26 +239,8 @@ def _one_line(exc: BaseException) -> str:
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = TensionNode()
-        rclpy.spin(node)
-    except (ConfigError, ParameterException) as exc:
-        text = _one_line(exc)
-        if "type 'BOOL', expecting type 'STRING'" in text:
-            text += " (YAML reads N, y, off... as booleans: quote the value, e.g. unit: 'N')"
-        print(f'tension_node: {text}', file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node('tension_node', TensionNode, args)
+
 
 
 if __name__ == '__main__':
