@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from scan_ros.cli.arguments import number
 from scan_ros.config import ConfigError
 from scan_ros.hardware.camera.source import CameraError, quiet_opencv
 from scan_ros.hardware.camera.v4l2 import V4L2Source
@@ -61,15 +62,7 @@ def _numbers(count: int, name: str):
 
 
 def _positive(name: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'{name} must be a number, got {text!r}') from None
-        if not np.isfinite(value) or value <= 0:
-            raise argparse.ArgumentTypeError(f'{name} must be > 0, got {text}')
-        return value
-    return parse
+    return number(name, 0.0, exclusive=True)
 
 
 def _board(text: str) -> tuple[int, int]:

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from scan_ros.cli.arguments import number
 from scan_ros.config import ConfigError
 from scan_ros.model import ScanModel, Shape, SolveError, load_parameters
 from scan_ros.model.calibration import CalibrationError, calibrate, read_samples_csv
@@ -24,27 +25,11 @@ class UsageError(ValueError):
 
 
 def _non_negative(name: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'{name} must be a number, got {text!r}') from None
-        if not math.isfinite(value) or value < 0:
-            raise argparse.ArgumentTypeError(f'{name} must be >= 0 N, got {text}')
-        return value
-    return parse
+    return number(name, 0.0, unit='N')
 
 
 def _finite(name: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'{name} must be a number, got {text!r}') from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f'{name} must be finite, got {text}')
-        return value
-    return parse
+    return number(name)
 
 
 def shape_record(shape: Shape) -> dict:
