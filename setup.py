@@ -26,6 +26,8 @@ setup(
             'scan_model = scan_ros.cli.scan_model:main',
             'model_node = scan_ros.nodes.model_node:main',
             'scan_demo = scan_ros.cli.demo:main',
+            'virtual_bench = scan_ros.hardware.sim.virtual_bench:main',
+            'sim_rig_node = scan_ros.nodes.sim_rig_node:main',
             'experiment_node = scan_ros.nodes.experiment_node:main',
             'bringup = scan_ros.nodes.bringup:main',
             'scan_report = scan_ros.cli.scan_report:main',

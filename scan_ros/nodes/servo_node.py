@@ -15,9 +15,7 @@ import threading
 import time
 from collections.abc import Callable
 
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -30,6 +28,7 @@ from scan_ros.hardware.dynamixel.config import DynamixelConfig
 from scan_ros.hardware.interfaces import ServoBus
 from scan_ros.nodes import diagnostics
 from scan_ros.nodes.parameters import declare_config, validate_changes
+from scan_ros.nodes.runner import run_node
 
 _LEVELS = {OK: diagnostics.OK, WARN: diagnostics.WARN, ERROR: diagnostics.ERROR}
 _DEFAULT = object()
@@ -54,14 +53,14 @@ class _Log:
         self._log.error(self._fmt(msg, args))
 
 
-def default_controller_factory() -> Callable[[], object] | None:
-    """TensionController from scan_ros.control.tension_controller, if it is installed."""
-    try:
-        from scan_ros.control import tension_controller as tc
-    except ImportError:
-        return None
-    config_cls = getattr(tc, 'TensionControllerConfig', None)
-    return lambda: tc.TensionController(config_cls() if config_cls else None)
+CONTROL_PREFIX = 'tension_control.'
+
+
+def default_controller_factory(node: Node) -> Callable[[], object]:
+    """TensionController configured by the node's ``tension_control.*`` parameters."""
+    from scan_ros.control.tension_controller import TensionController, TensionControllerConfig
+    config = declare_config(node, TensionControllerConfig, prefix=CONTROL_PREFIX)
+    return lambda: TensionController(config)
 
 
 def make_bus(config: ServoNodeConfig, logger) -> ServoBus:
@@ -87,7 +86,7 @@ class ServoNode(Node):
         log = _Log(self.get_logger())
         self.bus = bus if bus is not None else make_bus(self.config, log)
         if controller_factory is _DEFAULT:
-            controller_factory = default_controller_factory()
+            controller_factory = default_controller_factory(self)
         self.loop = ServoLoop(self.bus, self.config, list(self.config.servo_names),
                               list(self.config.cable_names), controller_factory, log=log)
         self.failure: str | None = None
@@ -215,7 +214,15 @@ class ServoNode(Node):
             return response
         return serve
 
+    def exit_message(self) -> str | None:
+        """The fault that ended the node, if any (printed by the runner on exit)."""
+        return self.failure
+
     def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name.startswith(CONTROL_PREFIX):
+                return SetParametersResult(
+                    successful=False, reason=f'{p.name} is read at start-up: restart servo_node')
         result = validate_changes(ServoNodeConfig, params)
         if not result.successful:
             return result
@@ -254,30 +261,9 @@ def run(args: list[str] | None = None, *, bus: ServoBus | None = None, context=N
 
     Returns the exit code (0 normal, 1 crash or device error, 2 bad configuration).
     """
-    rclpy.init(args=args, context=context)
-    node, code = None, 0
-    try:
-        node = ServoNode(bus=bus, controller_factory=controller_factory, context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError as exc:
-        print(f'servo_node: {exc}', file=sys.stderr)
-        code = 2
-    except Exception as exc:  # noqa: BLE001 - one line, no traceback, torque off below
-        print(f'servo_node: {type(exc).__name__}: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            node.shutdown()
-            if node.failure:
-                print(f'servo_node: {node.failure}', file=sys.stderr)
-                code = 1
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
-    return code
+    def build(**kwargs) -> ServoNode:
+        return ServoNode(bus=bus, controller_factory=controller_factory, **kwargs)
+    return run_node('servo_node', build, args, context=context)
 
 
 def main(args: list[str] | None = None) -> int:
