@@ -48,6 +48,7 @@ from scan_ros.experiments.settings import ExperimentConfig
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, path_points, sample_time_s
 from scan_ros.nodes.parameters import declare_config, validate_changes
+from scan_ros.nodes.runner import one_line
 from scan_ros.recording import write_run_info
 
 
@@ -382,6 +383,9 @@ def _raise_interrupt(signum, frame):  # SIGTERM from launch -> the same path as 
 
 
 def main(args: list[str] | None = None) -> int:
+    """Like scan_ros.nodes.runner.run_node, but with rclpy's signal handlers off and a
+    multi-threaded executor: after Ctrl-C the context must still be up, so the run's safe
+    stop can publish the zero setpoints and call servo/release and torque off."""
     code = 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
@@ -395,8 +399,11 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ConfigError, ParameterException, NameValidationException) as exc:
-        print(f'experiment_node: {str(exc).splitlines()[0]}', file=sys.stderr)
+        print(f'experiment_node: error: {one_line(exc)}', file=sys.stderr)
         code = 2
+    except Exception as exc:  # noqa: BLE001 - one line, no traceback; safe stop below
+        print(f'experiment_node: error: {type(exc).__name__}: {one_line(exc)}', file=sys.stderr)
+        code = 1
     finally:
         if node is not None:
             node.shutdown(executor)
