@@ -101,7 +101,7 @@ class FirstOrderRig(RigIO):
         for c in self.tension:
             self.tension[c] += k * (self.target[c] - self.tension[c])
 
-    def snapshot(self):
+    def snapshot(self, full=False):
         t = {c: v + self.noise * self.rng.normal() for c, v in self.tension.items()}
         tip = np.array([0.01 * self.tension['cable_a'], 0.0, 0.038])
         return Snapshot(time_s=self.t, tensions_n=t, tension_stamp_s=self.t, tip_m=tip,

@@ -131,8 +131,9 @@ class RigIO(abc.ABC):
         """Let ``seconds`` pass; raises ExperimentAbortedError once an abort was requested."""
 
     @abc.abstractmethod
-    def snapshot(self) -> Snapshot:
-        """The latest measurements."""
+    def snapshot(self, full: bool = False) -> Snapshot:
+        """The latest measurements; ``full`` adds the servo positions, cable displacements
+        and backbones (needed only for the record)."""
 
     @abc.abstractmethod
     def set_tensions(self, setpoints_n: dict[str, float]) -> None:
@@ -343,7 +344,7 @@ class ProtocolRunner:
         # emptied by a late sample); the arrays (backbone, model) from the newest snapshot
         stats = detector.summary(now)
         judged = now
-        snap = io.snapshot()
+        snap = io.snapshot(full=True)
         record = self._record(step, snap, stats, settled, judged - start, t0_wall)
         record['settle_problem'] = unsettled_because
         self._durations.append(self._wall() - t0_wall)

@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from nav_msgs.msg import Path as PathMsg
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
 from scan_ros import names
@@ -53,7 +55,17 @@ def path_points(msg: PathMsg) -> np.ndarray:
 
 
 class Latest:
-    """Thread-safe latest measurements (filled by subscription callbacks)."""
+    """Thread-safe latest measurements (filled by subscription callbacks).
+
+    Tensions and tips are kept decoded (the settle detector looks at them every poll); the
+    high-rate or large messages needed only when a step is recorded (servo states at the
+    bus rate, backbones) are kept as the CDR bytes of the newest message and decoded by
+    ``snapshot(full=True)``: decoding hundreds of JointStates a second in Python only to
+    throw them away would take the interpreter from the servo and camera threads.
+    """
+
+    RAW_TYPES = {'servo': JointState, 'displacement': JointState, 'backbone': PathMsg,
+                 'model_backbone': PathMsg}
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
@@ -61,26 +73,37 @@ class Latest:
         self.tension_stamp: float | None = None
         self.tip: np.ndarray | None = None
         self.tip_stamp: float | None = None
-        self.backbone: np.ndarray | None = None
-        self.servo: dict[str, float] = {}
-        self.displacement: dict[str, float] = {}
         self.model_tip: np.ndarray | None = None
-        self.model_backbone: np.ndarray | None = None
         self.model_stamp: float | None = None
+        self.raw: dict[str, bytes] = {}
 
-    def snapshot(self) -> Snapshot:
+    def store(self, key: str, data: bytes) -> None:
+        self.raw[key] = data          # one reference swap: atomic under the GIL
+
+    def _decoded(self, key: str):
+        data = self.raw.get(key)
+        return None if data is None else deserialize_message(data, self.RAW_TYPES[key])
+
+    def snapshot(self, full: bool = False) -> Snapshot:
         with self.lock:
-            return Snapshot(
+            snap = Snapshot(
                 time_s=now_s(), tensions_n=dict(self.tensions),
                 tension_stamp_s=self.tension_stamp,
                 tip_m=None if self.tip is None else self.tip.copy(), tip_stamp_s=self.tip_stamp,
-                backbone_m=None if self.backbone is None else self.backbone.copy(),
-                servo_positions_rad=dict(self.servo),
-                cable_displacements_m=dict(self.displacement),
                 model_tip_m=None if self.model_tip is None else self.model_tip.copy(),
-                model_backbone_m=None if self.model_backbone is None else
-                self.model_backbone.copy(),
                 model_stamp_s=self.model_stamp)
+        if full:
+            servo, disp = self._decoded('servo'), self._decoded('displacement')
+            if servo is not None:
+                snap.servo_positions_rad = dict(zip(servo.name, map(float, servo.position),
+                                                    strict=False))
+            if disp is not None:
+                snap.cable_displacements_m = dict(zip(disp.name, map(float, disp.position),
+                                                      strict=False))
+            backbone, model = self._decoded('backbone'), self._decoded('model_backbone')
+            snap.backbone_m = None if backbone is None else path_points(backbone)
+            snap.model_backbone_m = None if model is None else path_points(model)
+        return snap
 
 
 class RosRigIO(RigIO):
@@ -129,8 +152,8 @@ class RosRigIO(RigIO):
         if self.node.abort_event.wait(seconds):
             raise ExperimentAbortedError()
 
-    def snapshot(self) -> Snapshot:
-        return self.node.latest.snapshot()
+    def snapshot(self, full: bool = False) -> Snapshot:
+        return self.node.latest.snapshot(full)
 
     def set_tensions(self, setpoints_n: dict[str, float]) -> None:
         self.node.publish_setpoints(setpoints_n)

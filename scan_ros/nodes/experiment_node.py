@@ -46,7 +46,7 @@ from scan_ros.experiments.runner import (
 )
 from scan_ros.experiments.settings import ExperimentConfig
 from scan_ros.nodes import diagnostics as diag
-from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, path_points, sample_time_s
+from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, sample_time_s
 from scan_ros.nodes.parameters import declare_config, validate_changes
 from scan_ros.nodes.runner import one_line
 from scan_ros.recording import write_run_info
@@ -83,18 +83,18 @@ class ExperimentNode(Node):
         sensor = qos_profile_sensor_data
         self.create_subscription(JointState, names.TENSION, self._on_tension, sensor,
                                  callback_group=data)
-        self.create_subscription(JointState, names.SERVO_STATE, self._on_servo, sensor,
-                                 callback_group=data)
-        self.create_subscription(JointState, names.CABLE_STATE, self._on_displacement, sensor,
-                                 callback_group=data)
         self.create_subscription(PointStamped, names.CAMERA_TIP, self._on_tip, sensor,
-                                 callback_group=data)
-        self.create_subscription(PathMsg, names.CAMERA_BACKBONE, self._on_backbone, sensor,
                                  callback_group=data)
         self.create_subscription(PointStamped, names.MODEL_TIP, self._on_model_tip, 10,
                                  callback_group=data)
-        self.create_subscription(PathMsg, names.MODEL_PATH, self._on_model_path, 10,
-                                 callback_group=data)
+        # needed only when a step is recorded: kept as bytes, decoded then (see Latest)
+        for key, msg_type, topic, qos in (
+                ('servo', JointState, names.SERVO_STATE, sensor),
+                ('displacement', JointState, names.CABLE_STATE, sensor),
+                ('backbone', PathMsg, names.CAMERA_BACKBONE, sensor),
+                ('model_backbone', PathMsg, names.MODEL_PATH, 10)):
+            self.create_subscription(msg_type, topic, self._keeper(key), qos, raw=True,
+                                     callback_group=data)
         self._setpoint_pub = self.create_publisher(JointState, names.TENSION_SETPOINT, 10)
         self._sim_wrench_pub = self.create_publisher(WrenchStamped, names.SIM_TIP_WRENCH, 10)
         self._model_wrench_pub = self.create_publisher(WrenchStamped, names.MODEL_TIP_WRENCH, 10)
@@ -147,15 +147,10 @@ class ExperimentNode(Node):
                 self.latest.tensions[name] = float(value)
             self.latest.tension_stamp = now
 
-    def _on_servo(self, msg: JointState) -> None:
-        with self.latest.lock:
-            for name, value in zip(msg.name, msg.position, strict=False):
-                self.latest.servo[name] = float(value)
-
-    def _on_displacement(self, msg: JointState) -> None:
-        with self.latest.lock:
-            for name, value in zip(msg.name, msg.position, strict=False):
-                self.latest.displacement[name] = float(value)
+    def _keeper(self, key: str):
+        def keep(data: bytes) -> None:
+            self.latest.store(key, data)
+        return keep
 
     def _on_tip(self, msg: PointStamped) -> None:
         now = sample_time_s(msg.header.stamp, now_s())
@@ -163,21 +158,11 @@ class ExperimentNode(Node):
             self.latest.tip = np.array([msg.point.x, msg.point.y, msg.point.z])
             self.latest.tip_stamp = now
 
-    def _on_backbone(self, msg: PathMsg) -> None:
-        points = path_points(msg)
-        with self.latest.lock:
-            self.latest.backbone = points
-
     def _on_model_tip(self, msg: PointStamped) -> None:
         now = now_s()
         with self.latest.lock:
             self.latest.model_tip = np.array([msg.point.x, msg.point.y, msg.point.z])
             self.latest.model_stamp = now
-
-    def _on_model_path(self, msg: PathMsg) -> None:
-        points = path_points(msg)
-        with self.latest.lock:
-            self.latest.model_backbone = points
 
     # -- services ---------------------------------------------------------------------------
     @property
