@@ -46,6 +46,8 @@ class Plant(Node):
         self.tip_pub = self.create_publisher(PointStamped, names.CAMERA_TIP,
                                              qos_profile_sensor_data)
         self.model_pub = self.create_publisher(PointStamped, names.MODEL_TIP, 10)
+        self.servo_pub = self.create_publisher(JointState, names.SERVO_STATE,
+                                               qos_profile_sensor_data)
         self.create_service(SetBool, names.SERVO_TORQUE, self._on_torque)
         self.create_service(Trigger, names.SERVO_RELEASE, self._on_release)
         self.create_timer(0.02, self._step)
@@ -74,6 +76,8 @@ class Plant(Node):
             self.tension[c] += k * (self.setpoint[c] - self.tension[c])
         self.tension_pub.publish(JointState(name=list(self.tension),
                                             effort=list(self.tension.values())))
+        self.servo_pub.publish(JointState(name=['servo_a', 'servo_b'],
+                                          position=[0.1 * v for v in self.tension.values()]))
         tip = PointStamped()
         tip.point.x = 0.005 * self.tension['cable_a'] + 0.05 * self.force
         tip.point.z = 0.043
@@ -156,6 +160,8 @@ def test_run_records_every_step_and_leaves_the_rig_safe(rig, tmp_path):
         assert r['tension_cable_a_n'] == pytest.approx(r['setpoint_cable_a_n'], abs=0.02)
         assert r['tip_x_m'] == pytest.approx(0.005 * r['tension_cable_a_n'], abs=1e-4)
         assert r['tip_error_m'] == pytest.approx(0.0003, abs=1e-4)
+        # servo positions come from the raw-kept servo/joint_states at record time
+        assert r['servo_servo_a_rad'] == pytest.approx(0.1 * r['tension_cable_a_n'], abs=0.01)
     assert (run / 'steps.csv').read_text().count('\n') == 6
     # safe stop: torque on at the start, then release and torque off, setpoints back to 0
     assert plant.torque_calls == [True, False] and plant.release_calls == 1

@@ -207,9 +207,11 @@ class RosRigIO(RigIO):
             self.node.get_logger().info(progress.line())
 
     def wait_ready(self) -> None:
-        """Wait until tensions (and the tracked tip when required) arrive."""
+        """Wait until tensions, the tracked tip (when required) and the servo states
+        arrive: torque is switched on only once servo_node publishes, i.e. its bus is up."""
         node = self.node
         need_tip = node.settle_config.require_tip
+        need_servo = node.config.enable_torque
         deadline = time.monotonic() + node.config.ready_timeout_s
         while True:
             snap = self.snapshot()
@@ -219,6 +221,8 @@ class RosRigIO(RigIO):
                 missing.append(f'{names.TENSION} (is tension_node running?)')
             if need_tip and snap.tip_stamp_s is None:
                 missing.append(f'{names.CAMERA_TIP} (is camera_node running?)')
+            if need_servo and 'servo' not in node.latest.raw:
+                missing.append(f'{names.SERVO_STATE} (is servo_node running?)')
             if not missing:
                 return
             if time.monotonic() > deadline:
