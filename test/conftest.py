@@ -50,3 +50,18 @@ def spin_until(executor, predicate: Callable[[], bool], timeout_s: float = 5.0,
 def spin():
     """The :func:`spin_until` helper as a fixture."""
     return spin_until
+
+
+@pytest.fixture
+def rig_factory(ros_context, tmp_path):
+    """servo_node test rigs (test/servo_testing.py), closed after the test."""
+    from servo_testing import Rig
+
+    rigs = []
+
+    def make(**kwargs):
+        rigs.append(Rig(ros_context, tmp_path, **kwargs))
+        return rigs[-1]
+    yield make
+    for rig in rigs:
+        rig.close()

@@ -12,7 +12,6 @@ from servo_testing import (
     SLOW_RAD_S,
     PlantBus,
     ProportionalController,
-    Rig,
     patient_sdk,  # noqa: F401 - autouse fixture
 )
 
@@ -21,18 +20,6 @@ from scan_ros.config import ConfigError
 from scan_ros.hardware.finite_speed_plant import FiniteSpeedPlant
 from scan_ros.nodes import diagnostics
 from scan_ros.nodes.servo_node import ServoNode
-
-
-@pytest.fixture
-def rig_factory(ros_context, tmp_path):
-    rigs = []
-
-    def make(**kwargs) -> Rig:
-        rigs.append(Rig(ros_context, tmp_path, **kwargs))
-        return rigs[-1]
-    yield make
-    for rig in rigs:
-        rig.close()
 
 
 @pytest.mark.parametrize('protocol', ['1.0', '2.0'])

@@ -9,7 +9,6 @@ import pytest
 from rclpy.context import Context
 from servo_testing import (
     SLOW_RAD_S,
-    Rig,
     patient_sdk,  # noqa: F401 - autouse fixture
 )
 from std_srvs.srv import SetBool
@@ -22,18 +21,6 @@ from scan_ros.hardware.dynamixel.emulator import DynamixelEmulator
 from scan_ros.hardware.finite_speed_plant import FiniteSpeedPlant
 from scan_ros.nodes import diagnostics
 from scan_ros.nodes.servo_node import run
-
-
-@pytest.fixture
-def rig_factory(ros_context, tmp_path):
-    rigs = []
-
-    def make(**kwargs) -> Rig:
-        rigs.append(Rig(ros_context, tmp_path, **kwargs))
-        return rigs[-1]
-    yield make
-    for rig in rigs:
-        rig.close()
 
 
 def test_goals_are_clamped_to_the_software_limits(rig_factory):
