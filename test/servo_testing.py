@@ -121,8 +121,11 @@ class Rig:
         values = {'port': self.link, 'protocol': float(protocol), 'rate_hz': 100.0,
                   'diagnostics_period_s': 0.2, 'max_consecutive_errors': 10,
                   # this process also runs the probe: on a busy machine its tension feed
-                  # can lag well past the bench's 0.25 s (tests of staleness set their own)
-                  'tension_timeout_s': 1.0, **params}
+                  # can lag well past the bench's 0.25 s (tests of staleness set their own),
+                  # its bus thread can stall past the 0.1 s bus watchdog and most cycles can
+                  # be late (tests of those set their own)
+                  'tension_timeout_s': 1.0, 'bus_watchdog_s': 1.0, 'late_cycle_factor': 50.0,
+                  **params}
         self.node = ServoNode(bus=bus, controller_factory=controller_factory, context=context,
                               parameter_overrides=[Parameter(k, value=v)
                                                    for k, v in values.items()])

@@ -158,11 +158,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from scan_ros.config import ConfigError
     from scan_ros.experiments.report import ReportError
+    from scan_ros.stop_signals import StopSignals
     try:
-        result = run_demo(args.output, cycles=args.cycles, max_tension_n=args.max_tension,
-                          step_n=args.step, true_modulus_pa=args.true_modulus_gpa * 1e9,
-                          true_friction=args.true_friction, report=not args.no_report,
-                          log_level=args.log_level)
+        with StopSignals():     # SIGTERM, SIGHUP...: the same clean abort as Ctrl-C
+            result = run_demo(args.output, cycles=args.cycles, max_tension_n=args.max_tension,
+                              step_n=args.step, true_modulus_pa=args.true_modulus_gpa * 1e9,
+                              true_friction=args.true_friction, report=not args.no_report,
+                              log_level=args.log_level)
     except KeyboardInterrupt:
         print('scan_demo: interrupted; the rig was left safe and the partial recording is '
               f'readable under {Path(args.output).resolve()}', file=sys.stderr)

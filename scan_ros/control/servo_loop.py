@@ -7,17 +7,27 @@ tension samples and service requests arrive from other threads through thread-sa
 Safety rules (each one is a test in test/test_servo_safety.py):
 
 * goals are clamped to ``[position_min_rad, position_max_rad]``;
-* a tension above ``tension_limit_n`` drops that cable's goal and setpoint and backs the
-  servo off to ``safe_position_rad``; it takes new commands again once it is there and the
-  tension is below the limit;
+* a tension above ``tension_limit_n``, or a reading that is not a finite number (a display
+  overload reads inf), drops that cable's goal and setpoint and backs the servo off to
+  ``safe_position_rad``; it takes new commands again once it is there and a finite tension
+  below the limit is read (:func:`~.safety_rules.over_ceiling`);
 * without a tension sample for ``tension_timeout_s`` a cable is never pulled further: its
-  goal is held where the servo was when the tension went stale (releasing stays allowed);
+  goal is held where the servo was when the tension went stale, and every release lowers
+  that limit for good until a fresh tension arrives (:func:`~.safety_rules.blind_pull_limit`);
   reported at ERROR if the cable was loaded, WARN otherwise;
 * a servo reporting overload or overheating (P2 also electrical shock or encoder error) is
   latched as faulted: no goals, commands refused, until ``clear_error`` recovers it;
 * a lost port (or ``max_consecutive_errors`` failed cycles) drops every goal and setpoint;
   the loop reconnects with exponential back-off and, once the servos answer, holds them at
-  the positions it has just read.
+  the positions it has just read;
+* at every connect the servos' own speed limit is set to ``speed_limit_rad_s`` (Moving Speed
+  on Protocol 1.0, Profile Velocity on 2.0), so however late a cycle comes, a servo moves at
+  most that fast toward the last goal it was sent. A cycle that starts more than
+  ``late_cycle_factor`` periods after the previous one is late: counted and reported, with
+  the cycle-time percentiles, in the bus diagnostics;
+* a servo that reports its bus watchdog stopped it (Protocol 2.0: no packet for longer than
+  ``bus_watchdog_s``, the PC stalled) was re-armed by the bus holding where it stopped; the
+  loop counts it and restarts that cable's tension controller from the measured position.
 """
 
 from __future__ import annotations
@@ -33,6 +43,8 @@ from dataclasses import dataclass, field
 
 from scan_ros import names
 from scan_ros.config import ConfigError, setting
+from scan_ros.control.cycle_stats import CycleStats
+from scan_ros.control.safety_rules import blind_pull_limit, over_ceiling
 from scan_ros.hardware.dynamixel import control_table as ct
 from scan_ros.hardware.dynamixel.config import DynamixelConfig
 from scan_ros.hardware.interfaces import DeviceError, PortLostError, ServoBus, ServoState
@@ -43,6 +55,8 @@ FAULT_WORDS = frozenset(
      *ct.PROTOCOL2.hardware_error_words(ct.PROTOCOL2.fault_mask)])
 
 HOLD, POSITION, TENSION, RELEASE = 'hold', 'position', 'tension', 'release'
+WATCHDOG_MIN_CYCLES = 4     # the bus watchdog must outlast this many cycle periods
+LATE_WARN_FRACTION = 0.01   # the bus status is WARN while more recent cycles than this are late
 OK, WARN, ERROR = 'OK', 'WARN', 'ERROR'
 
 
@@ -64,11 +78,13 @@ class ServoLoopConfig:
                                        'over-tension (cable slack) [rad]', low=-3.1, high=3.1)
     position_tolerance_rad: float = setting(0.02, 'a servo this close to the safe position has '
                                             'arrived there [rad]', low=0.001, high=0.5)
-    tension_limit_n: float = setting(10.0, 'tension ceiling [N]: above it the servo stops '
-                                     'pulling and backs off to the safe position',
+    tension_limit_n: float = setting(10.0, 'tension ceiling [N]: above it (or on a reading '
+                                     'that is not a finite number: display overload) the '
+                                     'servo stops pulling and backs off to the safe position',
                                      low=0.1, high=50.0)
     tension_timeout_s: float = setting(0.25, 'a tension older than this is unknown: the cable is '
-                                       'held, never pulled further [s]', low=0.01, high=10.0)
+                                       'held, never pulled further, and each release lowers '
+                                       'the hold for good [s]', low=0.01, high=10.0)
     loaded_tension_n: float = setting(0.2, 'a cable whose last tension was above this counts as '
                                       'loaded (stale tension is then an ERROR) [N]',
                                       low=0.0, high=10.0)
@@ -81,6 +97,14 @@ class ServoLoopConfig:
                                      'effort of servo/joint_states [N m]', low=0.1, high=20.0)
     temperature_warn_c: float = setting(65.0, 'WARN above this servo temperature [degC]',
                                         low=20.0, high=100.0)
+    speed_limit_rad_s: float = setting(1.5, "the servos' own speed limit, written at every "
+                                       'connect (P1 Moving Speed, P2 Profile Velocity): the '
+                                       'fastest a servo moves toward its last goal, however '
+                                       'late the next cycle; 0 = the servo maximum [rad/s]',
+                                       low=0.0, high=12.0)
+    late_cycle_factor: float = setting(2.0, 'a cycle that starts more than this many periods '
+                                       '(1/rate_hz) after the previous one is late: counted '
+                                       'and reported', low=1.1, high=100.0)
     max_consecutive_errors: int = setting(5, 'failed cycles in a row that count as a lost bus',
                                           low=1, high=1000)
     reconnect_min_s: float = setting(0.1, 'first reconnect attempt after this [s]',
@@ -115,6 +139,11 @@ class ServoNodeConfig(ServoLoopConfig, DynamixelConfig):
         if len(self.cable_names) != len(self.servo_ids):
             raise ConfigError(f'cable_names: needs {len(self.servo_ids)} entries (one per '
                               f'servo), got {len(self.cable_names)}')
+        cycles = WATCHDOG_MIN_CYCLES / self.rate_hz
+        if self.protocol == 2.0 and 0.0 < self.bus_watchdog_s < cycles:
+            raise ConfigError(f'bus_watchdog_s: {self.bus_watchdog_s:g} s is less than '
+                              f'{WATCHDOG_MIN_CYCLES} cycles at rate_hz {self.rate_hz:g} '
+                              f'({cycles:g} s): the servos would stop between cycles')
 
 
 @dataclass(eq=False)
@@ -135,6 +164,8 @@ class Channel:
     tripped: bool = False
     hold_limit_rad: float | None = None
     tension_n: float | None = None
+    tension_peak_n: float = 0.0       # highest reading since the start (inf: not finite)
+    trips: int = 0                    # times over the ceiling
     tension_at: float | None = None
     state: ServoState | None = None
     clamped: int = 0
@@ -190,6 +221,9 @@ class ServoLoop:
         self._backoff = config.reconnect_min_s
         self._next_attempt = 0.0
         self._last_cycle: float | None = None
+        self._cycled_at: float | None = None    # start of the last connected cycle
+        self.cycle_stats = CycleStats(1.0 / config.rate_hz, config.late_cycle_factor)
+        self.watchdog_trips = 0
         self.running = False      # set by whoever calls cycle() repeatedly
 
     # -- inputs (any thread) -------------------------------------------------------------------
@@ -202,10 +236,14 @@ class ServoLoop:
         with self._lock:
             for cable, value in tensions_n.items():
                 ch = self._by_cable.get(cable)
-                if ch is None or not math.isfinite(value):
+                if ch is None:
                     continue
                 if ch.tension_at is None or measured_at >= ch.tension_at:
+                    # kept even when not finite: an overload is over the ceiling
+                    value = float(value)
                     ch.tension_n, ch.tension_at = value, measured_at
+                    peak = value if math.isfinite(value) else math.inf
+                    ch.tension_peak_n = max(ch.tension_peak_n, peak)
 
     def command_positions(self, goals_rad: dict[str, float]) -> list[str]:
         """Shaft-angle goals by servo name; returns why any of them was refused."""
@@ -260,6 +298,7 @@ class ServoLoop:
         self.connect_attempts += 1
         try:
             self.bus.open()
+            self.bus.set_speed_limit(self.config.speed_limit_rad_s)
             states = self.bus.read_states()
         except DeviceError as exc:
             self.bus.close()
@@ -293,10 +332,17 @@ class ServoLoop:
         dt = 0.0 if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now
         if not self.connected:
+            self._cycled_at = None
             self._fail_requests(f'servo bus disconnected: {self.last_error}')
             if now >= self._next_attempt:
                 self.connect()
             return None
+        if self._cycled_at is not None and now > self._cycled_at:
+            stats = self.cycle_stats
+            stats.nominal_s = 1.0 / self.config.rate_hz     # rate_hz may change at run time
+            stats.late_factor = self.config.late_cycle_factor
+            stats.add(now - self._cycled_at)
+        self._cycled_at = now
         try:
             states = self.bus.read_states()
             self._serve_requests(states)
@@ -383,7 +429,7 @@ class ServoLoop:
             return ch.state is not None and \
                 ch.state.position_rad > self.config.safe_position_rad + \
                 self.config.position_tolerance_rad
-        return ch.tension_n > self.config.loaded_tension_n
+        return not ch.tension_n <= self.config.loaded_tension_n   # NaN: loaded
 
     def _reset_channel(self, ch: Channel, state: ServoState) -> None:
         ch.state = state
@@ -397,6 +443,12 @@ class ServoLoop:
         cfg = self.config
         ch.state = st
         pos = st.position_rad
+        if st.watchdog_tripped:
+            self.watchdog_trips += 1
+            ch.controller_fresh = False     # it stood still: restart from where it is
+            self.log.error('%s (id %d): its bus watchdog stopped it (no packet in time: the PC '
+                           'stalled); re-armed, holding where it stopped (%d so far)',
+                           ch.name, ch.servo_id, self.watchdog_trips)
         faults = [w for w in st.errors if w in FAULT_WORDS]
         if faults and not ch.fault:
             ch.fault = faults
@@ -408,12 +460,14 @@ class ServoLoop:
             ch.goal_rad = pos
             return None
         fresh = self._fresh(ch, now)
-        if fresh and ch.tension_n > cfg.tension_limit_n and not ch.tripped:
+        over = fresh and over_ceiling(ch.tension_n, cfg.tension_limit_n)
+        if over and not ch.tripped:
             ch.tripped = True
+            ch.trips += 1
             ch.mode, ch.setpoint_n = RELEASE, None
             self.log.error('%s: tension %.2f N over the %.2f N limit; backing off to %.3f rad',
                            ch.cable, ch.tension_n, cfg.tension_limit_n, cfg.safe_position_rad)
-        if ch.tripped and fresh and ch.tension_n <= cfg.tension_limit_n and \
+        if ch.tripped and fresh and not over and \
                 abs(pos - cfg.safe_position_rad) <= cfg.position_tolerance_rad:
             ch.tripped = False
             ch.mode, ch.goal_rad = HOLD, cfg.safe_position_rad
@@ -438,10 +492,10 @@ class ServoLoop:
             ch.controller_fresh = False       # hold until the tension is back, then restart
         if cfg.require_tension and not fresh:
             if ch.hold_limit_rad is None:
-                ch.hold_limit_rad = pos
                 level = 'loaded' if self.loaded(ch) else 'unloaded'
                 self.log.warning('%s: no fresh tension (%s cable): holding, not pulling',
                                  ch.cable, level)
+            ch.hold_limit_rad = blind_pull_limit(ch.hold_limit_rad, pos, ch.goal_rad)
             target = min(target, ch.hold_limit_rad)
         else:
             ch.hold_limit_rad = None
@@ -594,6 +648,8 @@ class ServoLoop:
             values['tension_age_s'] = f'{max(0.0, now - ch.tension_at):.3f}'
         if ch.setpoint_n is not None:
             values['setpoint_n'] = f'{ch.setpoint_n:.3f}'
+        values['tension_peak_n'] = f'{ch.tension_peak_n:.3f}'
+        values['tension_limit_trips'] = ch.trips
         values['goals_clamped'] = ch.clamped
         if not self.connected:
             return ERROR, f'bus disconnected: {self.last_error}', values
@@ -618,6 +674,19 @@ class ServoLoop:
                                      'cycles': self.cycles, 'comm_errors': self.comm_errors,
                                      'reconnects': self.reconnects,
                                      'connect_attempts': self.connect_attempts}
+        cfg, recent = self.config, self.cycle_stats.recent()
+        values.update(cycle_p50_ms=f'{recent.p50_s * 1e3:.2f}',
+                      cycle_p99_ms=f'{recent.p99_s * 1e3:.2f}',
+                      cycle_max_ms=f'{recent.max_s * 1e3:.2f}',
+                      cycle_window=recent.cycles, late_cycles_recent=recent.late,
+                      late_cycles=self.cycle_stats.late,
+                      late_cycle_ms=f'{cfg.late_cycle_factor * 1e3 / cfg.rate_hz:.1f}',
+                      cycle_max_total_ms=f'{self.cycle_stats.max_s * 1e3:.2f}',
+                      speed_limit_rad_s=f'{cfg.speed_limit_rad_s:g}',
+                      watchdog_trips=self.watchdog_trips)
+        watchdog = getattr(self.bus, 'watchdog_description', None)
+        if watchdog:
+            values['bus_watchdog'] = watchdog
         if self.last_error:
             values['last_error'] = self.last_error
         warnings = list(getattr(self.bus, 'warnings', []))
@@ -625,4 +694,7 @@ class ServoLoop:
             return ERROR, f'disconnected, retrying: {self.last_error}', values
         if warnings:
             return WARN, warnings[0], values
+        if recent.late > LATE_WARN_FRACTION * recent.cycles:
+            return WARN, (f'{recent.late} late cycles of the last {recent.cycles} (longest '
+                          f'{recent.max_s * 1e3:.0f} ms): the PC is busy'), values
         return OK, f'connected, {self.loop_hz:.0f} Hz', values

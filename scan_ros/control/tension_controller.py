@@ -14,15 +14,26 @@ is taken at once, a fall only gradually (a slack stretch must not leave a high g
 the cable goes taut), and after each reversal of the motion the estimate starts again from
 the stiff stick value. Secants use the position where each new reading arrived (a reading
 is new when ``tension_age_s`` went down; pass the age for the best estimate). The goal never
-leads the measured position by more than
-``max_lead_m``, and moves no faster than ``max_speed_m_s``.
+leads the measured position by more than ``max_lead_m`` (anti-wind-up), and moves no faster
+than ``max_speed_m_s``.
+
+Overshoot bounded by design. A late cycle (a busy PC) must not let the servo run past the
+setpoint: the goal may lead the position the cable had when the newest reading was taken
+only as far as that reading allows, ``(setpoint + max_overshoot_n - reading) /
+stiffness_max_n_per_m`` (:func:`~.safety_rules.pull_bound_m`; the mirror when releasing).
+The position at the reading's time comes from a short history of measured positions and the
+reading's age, so an old reading allows less. A servo that reaches such a goal has overshot
+by at most ``max_overshoot_n`` (if the cable is no stiffer than ``stiffness_max_n_per_m``),
+however long the next cycle takes.
 
 Safety contract (the servo node additionally enforces its own rules):
 
 * ``update`` never returns a goal that pulls further than the measured position when the
-  reading is unknown (``tension_n`` None or NaN), stale (``tension_age_s`` greater than
-  ``stale_after_s``), or at or above ``max_tension_n``. Unknown or stale: hold (goal =
-  min(previous goal, position)). Over the limit: back off at ``release_speed_m_s``.
+  reading is missing (``tension_n`` None), stale (``tension_age_s`` greater than
+  ``stale_after_s``), not a finite number (a display overload reads inf) or at or above
+  ``max_tension_n``. Missing or stale: hold (goal = min(previous goal, position)). Over the
+  limit or not finite: back off at ``release_speed_m_s``.
+* While tracking, the goal stays within the bound of the newest reading (see above).
 * Between readings it pulls at most ``max_blind_travel_m`` beyond the position where the
   newest reading was taken (a reading is new when ``tension_age_s`` went down), so a display
   that stops sending cannot make it pull far before the reading turns stale.
@@ -36,9 +47,17 @@ Displacements are cable pulled in [m] (positive = more tension); tensions in N.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from scan_ros.config import ConfigError, setting
+from scan_ros.control.safety_rules import (
+    position_span_since,
+    pull_bound_m,
+    release_bound_m,
+)
+
+HISTORY_EXTRA_S = 0.1   # positions are kept for stale_after_s plus this
 
 
 @dataclass
@@ -59,8 +78,12 @@ class TensionControllerConfig:
         300.0, 'lowest cable stiffness the estimate may take (sets the top gain) [N/m]',
         low=1.0, high=1e7)
     stiffness_max_n_per_m: float = setting(
-        8000.0, 'highest cable stiffness the estimate may take (sets the lowest gain) [N/m]',
-        low=1.0, high=1e8)
+        8000.0, 'highest cable stiffness the estimate may take (sets the lowest gain), and '
+        'the stiffness the overshoot bound assumes [N/m]', low=1.0, high=1e8)
+    max_overshoot_n: float = setting(
+        0.05, 'the goal leads the position of the newest reading by at most (setpoint + this '
+        '- reading) / stiffness_max_n_per_m, so a late cycle overshoots by at most this [N]',
+        low=0.0, high=5.0)
     stiffness_initial_n_per_m: float = setting(
         3000.0, 'stiffness assumed at the start and after each reversal, when the knots '
         'stick (about the cable alone) [N/m]', low=1.0, high=1e8)
@@ -114,6 +137,8 @@ class TensionController:
         self._reading_position = 0.0
         self._direction = 0   # sign of the last tracking motion (+1 pull)
         self._travel_start = 0.0
+        self._t = 0.0         # the sum of dt_s: this controller's own clock
+        self._history: deque[tuple[float, float]] = deque()   # (t, measured position)
 
     @property
     def goal_m(self) -> float:
@@ -133,6 +158,8 @@ class TensionController:
         self._direction = 0
         self._travel_start = float(position_m)
         self._stiffness = self.config.stiffness_initial_n_per_m
+        self._history.clear()
+        self._history.append((self._t, float(position_m)))
         self.state = HOLDING
         self.settled = False
 
@@ -148,11 +175,12 @@ class TensionController:
         """One control step; returns the goal cable displacement [m]. See the module doc."""
         cfg = self.config
         dt = max(0.0, float(dt_s))
-        if tension_n is None or not math.isfinite(tension_n) \
-                or not math.isfinite(tension_age_s) or tension_age_s > cfg.stale_after_s:
+        self._record(float(position_m), dt)
+        if tension_n is None or not math.isfinite(tension_age_s) \
+                or tension_age_s > cfg.stale_after_s:
             self.state = STALE
             return self.hold(position_m)
-        if tension_n >= cfg.max_tension_n:
+        if not math.isfinite(tension_n) or tension_n >= cfg.max_tension_n:
             self.state = OVER_LIMIT
             self.settled = False
             self._anchor = None
@@ -187,13 +215,26 @@ class TensionController:
         goal = self._goal + speed * dt
         # anti-wind-up: the goal leads the (finite-speed) servo by at most max_lead_m
         goal = max(position_m - cfg.max_lead_m, min(position_m + cfg.max_lead_m, goal))
+        # where the cable was when the reading was taken (an old reading allows less)
+        lowest, highest = position_span_since(self._history, self._t - max(0.0, tension_age_s))
+        stiff, margin = cfg.stiffness_max_n_per_m, cfg.max_overshoot_n
         if error > 0:
             goal = min(goal, self._reading_position + cfg.max_blind_travel_m)
             goal = max(goal, min(self._goal, position_m))  # no release while too low
+            goal = min(goal, pull_bound_m(lowest, tension_n, setpoint, stiff, margin))
         else:
             goal = min(goal, position_m)                   # no pull while too high
+            goal = max(goal, release_bound_m(highest, tension_n, setpoint, stiff, margin))
         self._goal = self._clamp(goal)
         return self._goal
+
+    def _record(self, position_m: float, dt: float) -> None:
+        """Keep (time, position) for as long as a reading stays fresh."""
+        self._t += dt
+        self._history.append((self._t, position_m))
+        keep_from = self._t - self.config.stale_after_s - HISTORY_EXTRA_S
+        while len(self._history) > 1 and self._history[1][0] <= keep_from:
+            self._history.popleft()
 
     def _estimate(self, position_m: float, tension_n: float) -> None:
         cfg = self.config

@@ -42,6 +42,7 @@ class FiniteSpeedPlant(ServoPlant):
         self.temperature_c = temperature_c
         self.voltage_v = voltage_v
         self._shafts: dict[int, _Shaft] = {}
+        self._limits: dict[int, float] = {}
         self._lock = threading.Lock()
 
     def _shaft(self, servo_id: int) -> _Shaft:
@@ -61,6 +62,13 @@ class FiniteSpeedPlant(ServoPlant):
         with self._lock:
             self._shaft(servo_id).position_rad = position_rad
 
+    def set_speed_limit(self, servo_id: int, speed_rad_s: float | None) -> None:
+        with self._lock:
+            if speed_rad_s is None:
+                self._limits.pop(servo_id, None)
+            else:
+                self._limits[servo_id] = float(speed_rad_s)
+
     def update(self, servo_id: int, goal_rad: float, torque_on: bool,
                now_s: float) -> ServoPlantState:
         with self._lock:
@@ -70,7 +78,8 @@ class FiniteSpeedPlant(ServoPlant):
             velocity = 0.0
             if torque_on and dt > 0.0:
                 error = goal_rad - shaft.position_rad
-                step = min(abs(error), self.speed_rad_s * dt)
+                speed = min(self.speed_rad_s, self._limits.get(servo_id, math.inf))
+                step = min(abs(error), speed * dt)
                 shaft.position_rad += math.copysign(step, error)
                 velocity = math.copysign(step / dt, error) if step > 0 else 0.0
             elif torque_on:

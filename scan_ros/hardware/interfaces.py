@@ -37,6 +37,7 @@ class ServoState:
     errors: list[str] = field(default_factory=list)  # hardware_error in words
     torque_enabled: bool = False
     moving: bool = False
+    watchdog_tripped: bool = False      # P2: its bus watchdog had stopped it (bus re-armed it)
 
 
 class ServoBus(abc.ABC):
@@ -69,6 +70,10 @@ class ServoBus(abc.ABC):
 
     def clear_error(self, servo_id: int) -> None:  # noqa: B027 - optional for backends
         """Recover a servo after a shutdown error (P1: rewrite torque limit; P2: reboot)."""
+
+    def set_speed_limit(self, speed_rad_s: float) -> None:  # noqa: B027 - optional
+        """The fastest every servo may turn toward its goal [rad/s], enforced by the servo
+        itself (0 = its maximum). Backends without such a limit ignore it."""
 
 
 @dataclass
@@ -143,6 +148,10 @@ class ServoPlant(abc.ABC):
     def update(self, servo_id: int, goal_rad: float, torque_on: bool,
                now_s: float) -> ServoPlantState:
         """Advance servo ``servo_id`` to time ``now_s`` (monotonic) and return its state."""
+
+    def set_speed_limit(self, servo_id: int, speed_rad_s: float | None) -> None:  # noqa: B027
+        """The servo's own speed limit toward its goal [rad/s] (None: none below its physical
+        top speed), as its Moving Speed / Profile Velocity register sets it."""
 
 
 class TensionSource(abc.ABC):

@@ -8,15 +8,15 @@ The parameter file's ``bringup`` section says which rig: ``rig: sim`` builds one
 :class:`SimulatedRig` (the file's ``sim`` section) that the simulated servo bus, load cells
 and camera all share, plus the node that applies ``sim/tip_wrench`` to it; ``rig: hardware``
 lets every node open its real device from its own section. Every node reads its section of
-the same file. Ctrl-C (or SIGTERM) aborts a run in progress (setpoints 0, cables released,
-torque off, recording closed), then each node's own shutdown path runs.
+the same file. Ctrl-C, SIGTERM, SIGHUP (terminal closed) or any other signal that would end
+the process (:mod:`scan_ros.stop_signals`) aborts a run in progress (setpoints 0, cables
+released, torque off, recording closed), then each node's own shutdown path runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import threading
 import time
@@ -26,6 +26,7 @@ from typing import Any
 
 from scan_ros import names
 from scan_ros.config import ConfigError, config_path, load_section, setting
+from scan_ros.stop_signals import StopSignals, say
 
 RIGS = ('sim', 'hardware')
 NODES = ('tension_node', 'servo_node', 'camera_node', 'model_node', 'experiment_node')
@@ -175,8 +176,15 @@ class Bringup:
             pass
 
     def spin(self) -> None:
-        """Spin in this thread until Ctrl-C / SIGTERM or the context shuts down."""
-        self._spin()
+        """Spin in this thread until a stop signal (KeyboardInterrupt) or the context shuts
+        down; returns to Python often, so a signal's handler runs at once."""
+        from rclpy.executors import ExternalShutdownException
+
+        from scan_ros.nodes.runner import spin
+        try:
+            spin(self.executor)
+        except ExternalShutdownException:
+            pass
 
     def shutdown(self) -> None:
         """Abort a run, stop spinning, run every node's own safe shutdown (idempotent)."""
@@ -236,10 +244,6 @@ def _no_signal_handlers():
     return SignalHandlerOptions.NO
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args: list[str] = []
@@ -253,33 +257,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--autostart', action='store_true',
                         help='start the configured experiment at once')
     args = parser.parse_args(argv)
-    from rclpy.exceptions import NameValidationException, ParameterException
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
-    signal.signal(signal.SIGTERM, _interrupt)
     overrides = {'experiment_node': {'autostart': True}} if args.autostart else None
+    with StopSignals() as signals:
+        return _run(args, ros_args, overrides, signals)
+
+
+def _run(args: argparse.Namespace, ros_args: list[str], overrides: dict | None,
+         signals: StopSignals) -> int:
+    from rclpy.exceptions import NameValidationException, ParameterException
+
+    from scan_ros.nodes.runner import report_signal
     bringup = None
     code = 0
     try:
-        bringup = Bringup(args.params_file, args.namespace, ros_args, overrides)
-        print(f'bringup: {bringup.config.rig} rig, namespace /{bringup.namespace}, '
-              f'nodes: {", ".join(bringup.nodes)}', flush=True)
+        with signals.deferred():        # the nodes (servo bus thread) must exist to stop them
+            bringup = Bringup(args.params_file, args.namespace, ros_args, overrides)
+        say(f'bringup: {bringup.config.rig} rig, namespace /{bringup.namespace}, '
+            f'nodes: {", ".join(bringup.nodes)}', sys.stdout)
         bringup.spin()
     except KeyboardInterrupt:
-        pass
+        report_signal('bringup', signals)
     except ConfigError as exc:
-        print(f'bringup: {exc}', file=sys.stderr)
+        say(f'bringup: {exc}')
         code = 2
     except (ParameterException, NameValidationException) as exc:
-        print(f'bringup: {str(exc).splitlines()[0]}', file=sys.stderr)
+        say(f'bringup: {str(exc).splitlines()[0]}')
         code = 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback; safe shutdown below
-        print(f'bringup: {type(exc).__name__}: {exc}', file=sys.stderr)
+        say(f'bringup: {type(exc).__name__}: {exc}')
         code = 1
     finally:
         if bringup is not None:
             started = time.monotonic()
             bringup.shutdown()
-            print(f'bringup: shut down in {time.monotonic() - started:.1f} s', flush=True)
+            say(f'bringup: shut down in {time.monotonic() - started:.1f} s', sys.stdout)
     return code
 
 

@@ -3,15 +3,15 @@
 The protocol runs in its own thread (the executor keeps serving subscriptions and services
 while it waits for a step to settle). Every topic of the run is recorded into
 ``<output_dir>/<run>/`` (MCAP segments + run.mcap, steps.csv/jsonl, run.json).
-Abort, the end of the protocol, an error and Ctrl-C all end the same way: tension setpoints
-0, tip force 0, ``servo/release``, torque off, recording closed.
+Abort, the end of the protocol, an error, Ctrl-C and every other signal that would end the
+process (SIGTERM, SIGHUP...: :mod:`scan_ros.stop_signals`) all end the same way: tension
+setpoints 0, tip force 0, ``servo/release``, torque off, recording closed.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 import threading
 import time
@@ -48,8 +48,9 @@ from scan_ros.experiments.settings import ExperimentConfig
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, sample_time_s
 from scan_ros.nodes.parameters import declare_config, validate_changes
-from scan_ros.nodes.runner import one_line
+from scan_ros.nodes.runner import one_line, report_signal, spin
 from scan_ros.recording import write_run_info
+from scan_ros.stop_signals import StopSignals, say
 
 
 class ExperimentNode(Node):
@@ -363,31 +364,31 @@ class ExperimentNode(Node):
             self._thread.join(timeout=max(0.0, deadline - time.monotonic()))
 
 
-def _raise_interrupt(signum, frame):  # SIGTERM from launch -> the same path as Ctrl-C
-    raise KeyboardInterrupt
-
-
 def main(args: list[str] | None = None) -> int:
-    """Like scan_ros.nodes.runner.run_node, but with rclpy's signal handlers off and a
-    multi-threaded executor: after Ctrl-C the context must still be up, so the run's safe
-    stop can publish the zero setpoints and call servo/release and torque off."""
+    """Like scan_ros.nodes.runner.run_node (the same stop signals), but with a multi-threaded
+    executor and the context kept up after a signal, so the run's safe stop can publish the
+    zero setpoints and call servo/release and torque off."""
+    with StopSignals() as signals:
+        return _main(args, signals)
+
+
+def _main(args: list[str] | None, signals: StopSignals) -> int:
     code = 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
-    signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None
     executor = MultiThreadedExecutor(num_threads=4)
     try:
-        node = ExperimentNode()
+        with signals.deferred():
+            node = ExperimentNode()
         executor.add_node(node)
-        executor.spin()
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        report_signal('experiment_node', signals)
     except (ConfigError, ParameterException, NameValidationException) as exc:
-        print(f'experiment_node: error: {one_line(exc)}', file=sys.stderr)
+        say(f'experiment_node: error: {one_line(exc)}')
         code = 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback; safe stop below
-        print(f'experiment_node: error: {type(exc).__name__}: {one_line(exc)}', file=sys.stderr)
+        say(f'experiment_node: error: {type(exc).__name__}: {one_line(exc)}')
         code = 1
     finally:
         if node is not None:

@@ -6,6 +6,17 @@ status packet's error byte, which carries P1's hardware errors), a GroupSyncRead
 Protocol 2.0 (16 bytes of indirect data that the bus maps at open to torque enable,
 hardware error status, moving, load, velocity, position, voltage and temperature).
 
+At open (and after a P2 REBOOT) the bus also sets what the servos enforce by themselves:
+the speed limit :meth:`~DynamixelBus.set_speed_limit` was given (P1 Moving Speed, P2 Profile
+Velocity) and, on Protocol 2.0, the Bus Watchdog (``bus_watchdog_s``): a servo that hears no
+instruction packet for that long stops and holds where it is, so a killed process or a
+pulled USB cable cannot leave it running toward its last goal. A servo whose watchdog has
+fired takes no goal until the watchdog is cleared; the bus checks for that whenever it was
+silent for half the watchdog time (the process stalled or was stopped), clears it, sets the
+goal to where the servo stopped and arms it again (``ServoState.watchdog_tripped``).
+Protocol 1.0 firmware has no watchdog: see docs/interfaces.md (servo_node) for what that
+means on the bench.
+
 All addresses come from :mod:`.control_table`.
 """
 
@@ -35,6 +46,7 @@ _PORT_ERRORS = (serial.SerialException, OSError, termios.error)
 REBOOT_WAIT_S = 0.5     # an MX-28(2.0) answers again well within this after a REBOOT
 READ_WAIT_S = 0.0005    # longest sleep in a read that has no bytes yet
 PING_ATTEMPTS = 3       # pings per servo at open before it counts as absent
+WATCHDOG_CHECK_FRACTION = 0.5   # silent for this fraction of the watchdog: check for trips
 
 
 class WaitingPortHandler(PortHandler):
@@ -128,6 +140,27 @@ class DynamixelBus(ServoBus):
         self._block = ct.state_block(self.table)
         self._zero = dict(zip(config.servo_ids, config.zero_offsets_rad, strict=True))
         self._sign = dict(zip(config.servo_ids, config.directions, strict=True))
+        self._speed_limit_rad_s = 0.0
+        self._last_packet_s: float | None = None   # when the last instruction was sent
+        self.watchdog_trips = 0
+
+    @property
+    def watchdog_units(self) -> int:
+        """Bus Watchdog register value written at open (20 ms units; 0 = off or P1)."""
+        if self.table.protocol != '2.0' or self.config.bus_watchdog_s <= 0:
+            return 0
+        unit = self.table['bus_watchdog'].unit
+        return min(127, max(1, round(self.config.bus_watchdog_s / unit)))
+
+    @property
+    def watchdog_description(self) -> str:
+        """For diagnostics: what stops the servos when this PC stops talking."""
+        if self.table.protocol != '2.0':
+            return 'none (Protocol 1.0 firmware has no bus watchdog)'
+        units = self.watchdog_units
+        if not units:
+            return 'off'
+        return f'{units * self.table["bus_watchdog"].unit:.2f} s'
 
     # -- ServoBus ---------------------------------------------------------------------------
 
@@ -160,6 +193,11 @@ class DynamixelBus(ServoBus):
             for dxl_id in cfg.servo_ids:
                 self._check_model(dxl_id)
                 self._configure(dxl_id)
+                if self._arm_watchdog(dxl_id):
+                    self.log.warning('%s: servo %d: its bus watchdog had stopped it (the '
+                                     'last controller went silent); cleared, holding where '
+                                     'it stopped', cfg.port, dxl_id)
+                self._write_speed_limit(dxl_id)
             goal = self.table[self.table.goal_register]
             self._sync_write = GroupSyncWrite(port, self._handler, goal.address, goal.size)
             start, length = self._block
@@ -182,6 +220,14 @@ class DynamixelBus(ServoBus):
                 port.closePort()
             except Exception:  # noqa: BLE001 - the port may already be gone
                 pass
+
+    def set_speed_limit(self, speed_rad_s: float) -> None:
+        """P1 Moving Speed / P2 Profile Velocity of every servo (0: no limit); kept for the
+        next open and P2 reboot."""
+        self._speed_limit_rad_s = max(0.0, float(speed_rad_s))
+        if self._port is not None:
+            for dxl_id in self.config.servo_ids:
+                self._write_speed_limit(dxl_id)
 
     def set_torque(self, enabled: bool, servo_ids: list[int] | None = None) -> None:
         for dxl_id in servo_ids if servo_ids is not None else self.config.servo_ids:
@@ -211,12 +257,21 @@ class DynamixelBus(ServoBus):
             replies = self._sdk(self._reader.txrx)
             return {i: self._decode_p1(i, data, error, start) for i, (data, error)
                     in replies.items()}
+        silent_s = self._silent_s()
         result = self._sdk(self._reader.txRxPacket)
         if result != COMM_SUCCESS:
             self._port.is_using = False
             raise CommunicationError(f'{self.config.port}: sync read failed: '
                                      f'{self._handler.getTxRxResult(result)}')
-        return {i: self._decode_p2(i) for i in self.config.servo_ids}
+        states = {i: self._decode_p2(i) for i in self.config.servo_ids}
+        units = self.watchdog_units
+        if units and silent_s > WATCHDOG_CHECK_FRACTION * units * \
+                self.table['bus_watchdog'].unit:
+            for dxl_id, state in states.items():
+                if self._arm_watchdog(dxl_id):
+                    state.watchdog_tripped = True
+                    self.watchdog_trips += 1
+        return states
 
     def clear_error(self, servo_id: int) -> None:
         """P1: write Torque Limit back to Max Torque; P2: REBOOT, then map the state again."""
@@ -231,6 +286,8 @@ class DynamixelBus(ServoBus):
             if result == COMM_SUCCESS or time.monotonic() > deadline:
                 break
         self._configure(servo_id)
+        self._arm_watchdog(servo_id)        # the reboot reset RAM: watchdog and speed limit
+        self._write_speed_limit(servo_id)
 
     # -- helpers -------------------------------------------------------------------------------
 
@@ -246,6 +303,7 @@ class DynamixelBus(ServoBus):
         the next instruction; the SDK then indexes past its end (IndexError): that is a
         corrupt reply, a CommunicationError, not a bug here.
         """
+        self._last_packet_s = time.monotonic()
         try:
             return fn(*args)
         except _PORT_ERRORS as exc:
@@ -256,6 +314,46 @@ class DynamixelBus(ServoBus):
                 self._port.is_using = False
             raise CommunicationError(f'{self.config.port}: malformed or mismatched status '
                                      'packet') from None
+
+    def _silent_s(self) -> float:
+        """Seconds since the last instruction went out (0 before the first)."""
+        if self._last_packet_s is None:
+            return 0.0
+        return time.monotonic() - self._last_packet_s
+
+    def _arm_watchdog(self, dxl_id: int) -> bool:
+        """P2: set the Bus Watchdog to ``bus_watchdog_s``; returns whether it had fired.
+
+        A fired watchdog (-1) makes the goal registers read-only: clear it (0), set the goal
+        to where the servo stopped (so it does not resume an old goal), then arm it again.
+        """
+        if self.table.protocol != '2.0':
+            return False
+        units, fired = self.watchdog_units, False
+        present = self._read(dxl_id, 'bus_watchdog')
+        if present < 0:
+            fired = True
+            self._write(dxl_id, 'bus_watchdog', 0)
+            self._write(dxl_id, 'goal_position', self._read(dxl_id, 'present_position'))
+            present = 0
+        if present != units:
+            self._write(dxl_id, 'bus_watchdog', units)
+        return fired
+
+    def _write_speed_limit(self, dxl_id: int) -> None:
+        """The servo's own speed limit toward its goal (0 = none): P1 Moving Speed (0 =
+        full speed), P2 Profile Velocity (0 = no profile), at most P2's Velocity Limit."""
+        name = 'moving_speed' if self.table.protocol == '1.0' else 'profile_velocity'
+        reg = self.table[name]
+        count = 0
+        if self._speed_limit_rad_s > 0:
+            count = min(reg.high, max(1, round(self._speed_limit_rad_s / reg.unit)))
+            if self.table.protocol == '1.0':
+                count = min(count, 1023)           # joint mode: 1..1023 (1023 = 117 rpm)
+            else:
+                count = min(count, self._read(dxl_id, 'velocity_limit'))
+        if self._read(dxl_id, name) != count:       # written only where it differs
+            self._write(dxl_id, name, count)
 
     def _check(self, dxl_id: int, what: str, result: int, error: int) -> None:
         if result != COMM_SUCCESS:

@@ -35,6 +35,11 @@ class DynamixelConfig:
     return_delay_s: float = setting(0.0, 'return delay time written to every servo at start '
                                     '(2 us steps; 0 is fastest)', low=0.0, high=508e-6,
                                     read_only=True)
+    bus_watchdog_s: float = setting(0.1, 'Protocol 2.0 Bus Watchdog, armed at start: a servo '
+                                    'that receives no packet for this long (process killed, '
+                                    'USB cable pulled) stops by itself and holds; 20 ms '
+                                    'steps, 0 = off. Protocol 1.0 servos have none [s]',
+                                    low=0.0, high=2.54, read_only=True)
 
     def check(self) -> None:
         """Cross-field checks the per-field ranges cannot express (raises ConfigError)."""
@@ -56,3 +61,6 @@ class DynamixelConfig:
             raise ConfigError(f'protocol: {self.protocol} is neither 1.0 nor 2.0')
         if self.protocol == 2.0 and max(self.servo_ids) > 252:
             raise ConfigError('servo_ids: protocol 2.0 ids go up to 252')
+        if 0.0 < self.bus_watchdog_s < 0.02:
+            raise ConfigError(f'bus_watchdog_s: {self.bus_watchdog_s:g} s is shorter than the '
+                              "watchdog's 20 ms step (0 turns it off)")

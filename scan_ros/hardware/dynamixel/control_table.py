@@ -260,7 +260,8 @@ _P2 = {
     'position_p_gain': Register(84, 2, default=850, low=0, high=16383),
     'feedforward_2nd_gain': Register(88, 2, default=0, low=0, high=16383),
     'feedforward_1st_gain': Register(90, 2, default=0, low=0, high=16383),
-    'bus_watchdog': Register(98, 1, default=0, low=0, high=127),
+    # 1..127 arm it (20 ms each), 0 disarms and clears; the servo sets -1 when it fired
+    'bus_watchdog': Register(98, 1, _RW, SIGNED, unit=0.02, default=0, low=0, high=127),
     'goal_pwm': Register(100, 2, _RW, SIGNED, default=0, low=-885, high=885),
     'goal_velocity': Register(104, 4, _RW, SIGNED, unit=_P2_SPEED, default=0,
                               low=-1023, high=1023),

@@ -10,6 +10,13 @@ answers after its return delay time (2 us per unit of its register), and in a BU
 SYNC_READ each servo waits for the previous one's status packet (so a missing servo silences
 the ones after it). Requests queue behind whatever is still on the wire.
 
+The servos enforce their own speed limit (P1 Moving Speed, P2 Profile Velocity: the plant
+turns no faster toward the goal) and, on Protocol 2.0, the Bus Watchdog (address 98, 20 ms
+units): with torque on and the watchdog armed, a servo that receives no instruction packet
+(addressed to it or broadcast) for that long stops where it is (its goal becomes its present
+position), the register reads -1 and goal writes are refused with a Data Range error until
+0 is written to it. The watchdog is checked on every packet and every 10 ms in between.
+
 ``unplug()`` closes the pty, so the driver's port fails and its path vanishes; ``replug()``
 makes a new pty. Give ``link_path`` to get a stable symlink (like /dev/serial/by-id/...)
 that always points at the current pty, so a driver can reopen the same name.
@@ -37,6 +44,7 @@ FAULTS = {'overload': ('P1_OVERLOAD', 'P2_HW_OVERLOAD'),
 _P2_BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 1000000: 3, 2000000: 4, 3000000: 5,
                   4000000: 6, 4500000: 7}
 _STALE_BYTES_S = 0.05    # a partial packet older than this is line noise
+_GOALS = ('goal_pwm', 'goal_velocity', 'goal_position')
 SWITCH_INTERVAL_S = 0.0005
 
 
@@ -53,6 +61,8 @@ class _Servo:
         self.latched = 0          # hardware error bits that shut the servo down
         self.conditions = 0       # hardware error bits present this instant
         self.registered: tuple[int, bytes] | None = None
+        self.last_packet_s: float | None = None   # arrival of its last instruction packet
+        self.speed_limit_rad_s: float | None = None   # as last given to the plant
 
     def get(self, reg: ct.Register) -> int:
         return int.from_bytes(self.memory[reg.address:reg.address + reg.size], 'little')
@@ -233,6 +243,7 @@ class DynamixelEmulator:
                 if self._decoder.buffer and now - self._last_bytes_at > _STALE_BYTES_S:
                     self.counters['stale_bytes'] += len(self._decoder.buffer)
                     self._decoder.reset()
+                self._watch(now)
                 continue
             self._last_bytes_at = now
             for packet in self._decoder.feed(data):
@@ -258,8 +269,16 @@ class DynamixelEmulator:
         t = start + self._wire_s(len(packet.raw))
         with self._lock:
             now = time.monotonic()
+            heard = []
+            if packet.valid:
+                heard = list(self.servos.values()) if packet.dxl_id == pk.BROADCAST_ID else \
+                    [s for s in self.servos.values() if s.servo_id == packet.dxl_id]
             for servo in self.servos.values():
-                self._refresh(servo, now)
+                # a packet that arrived in time keeps the watchdog quiet, however late the
+                # emulator's thread gets to it
+                self._refresh(servo, now, heard_at=arrival if servo in heard else None)
+            for servo in heard:
+                servo.last_packet_s = arrival
             replies = self._execute(packet)
         for servo, reply in replies:
             delay = servo.value('return_delay_time') * 2e-6 if self.wire_timing else 0.0
@@ -298,8 +317,45 @@ class DynamixelEmulator:
             on = on and servo.value('torque_limit') > 0
         return on
 
-    def _refresh(self, servo: _Servo, now: float) -> None:
-        goal_rad = servo.value('goal_position') * ct.RAD_PER_COUNT - self.plant_zero_rad
+    def _watch(self, now: float) -> None:
+        """Between packets: fire the bus watchdog of any servo whose time is up."""
+        if self.protocol != '2.0':
+            return
+        with self._lock:
+            for servo in self.servos.values():
+                if self._watchdog_deadline(servo) is not None:
+                    self._refresh(servo, now)
+
+    def _watchdog_deadline(self, servo: _Servo) -> float | None:
+        """P2: when the armed watchdog fires if no packet comes (None: not armed/running)."""
+        if self.protocol != '2.0' or servo.last_packet_s is None:
+            return None
+        units = servo.value('bus_watchdog')
+        if units <= 0 or not self._torque_on(servo):
+            return None
+        return servo.last_packet_s + units * self.table['bus_watchdog'].unit
+
+    def _apply_speed_limit(self, servo: _Servo) -> None:
+        name = 'moving_speed' if self.protocol == '1.0' else 'profile_velocity'
+        count = servo.value(name)
+        limit = count * self.table[name].unit if count > 0 else None
+        if limit != servo.speed_limit_rad_s:
+            servo.speed_limit_rad_s = limit
+            self.plant.set_speed_limit(servo.servo_id, limit)
+
+    def _goal_rad(self, servo: _Servo) -> float:
+        return servo.value('goal_position') * ct.RAD_PER_COUNT - self.plant_zero_rad
+
+    def _refresh(self, servo: _Servo, now: float, heard_at: float | None = None) -> None:
+        self._apply_speed_limit(servo)
+        deadline = self._watchdog_deadline(servo)
+        if deadline is not None and (now if heard_at is None else heard_at) >= deadline:
+            # silent too long: stop where the shaft was at the deadline and hold there
+            stopped = self.plant.update(servo.servo_id, self._goal_rad(servo), True, deadline)
+            servo.set_value('goal_position', self._counts(stopped.position_rad))
+            servo.set_value('bus_watchdog', -1)
+            self.counters['watchdog_fired'] += 1
+        goal_rad = self._goal_rad(servo)
         state = self.plant.update(servo.servo_id, goal_rad, self._torque_on(servo), now)
         servo.set_value('present_position', self._counts(state.position_rad))
         servo.set_value('present_velocity', round(state.velocity_rad_s
@@ -465,6 +521,8 @@ class DynamixelEmulator:
                 return self._err('range')
             if name == 'goal_position' and not self._goal_allowed(servo, reg.to_count(raw)):
                 return ct.P1_ANGLE_LIMIT if not two else ct.P2_DATA_LIMIT
+            if two and name in _GOALS and servo.value('bus_watchdog') < 0:
+                return ct.P2_DATA_RANGE       # the watchdog fired: goals read-only until 0
             if name == 'torque_enable' and two and raw and servo.latched:
                 return ct.P2_RESULT_FAIL
             changes.append((name, reg, raw))

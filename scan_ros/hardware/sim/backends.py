@@ -78,6 +78,11 @@ class SimServoBus(ServoBus):
         for sid in self._ids_of(servo_ids):
             rig.set_torque(sid, enabled)
 
+    def set_speed_limit(self, speed_rad_s: float) -> None:
+        rig = self._check()
+        for sid in self.servo_ids:
+            rig.set_speed_limit(sid, speed_rad_s if speed_rad_s > 0 else None)
+
     def write_goal_positions(self, goals_rad: dict[int, float]) -> None:
         rig = self._check()
         self._ids_of(list(goals_rad))

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
 import threading
 import time
@@ -34,6 +33,7 @@ from scan_ros.config import ConfigError, config_path, load_section, setting
 from scan_ros.hardware.interfaces import TensionSource
 from scan_ros.hardware.sim.config import load_sim_config
 from scan_ros.hardware.sim.world import SimulatedRig
+from scan_ros.stop_signals import StopSignals, say
 
 SECTION = 'virtual_bench'
 SERVO_PORT = 'servo_bus'
@@ -237,14 +237,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f'virtual_bench: {str(exc).splitlines()[0]}', file=sys.stderr)
         return 1
     stop = threading.Event()
+    # SIGINT, SIGTERM, SIGHUP and every other signal that would end the process stop the
+    # bench through bench.stop() (the pty links removed), not on the spot
+    with StopSignals(on_stop=lambda _signum: stop.set()):
+        return _serve(args, rig, bench, bench_cfg, ports, stop)
 
-    def on_signal(signum: int, _frame: Any) -> None:
-        stop.set()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    print(json.dumps({'ports': ports, 'protocol': bench_cfg.protocol,
-                      'servo_ids': rig.servo_ids}), flush=True)
+def _serve(args: argparse.Namespace, rig: SimulatedRig, bench: VirtualBench,
+           bench_cfg: VirtualBenchConfig, ports: dict, stop: threading.Event) -> int:
+    say(json.dumps({'ports': ports, 'protocol': bench_cfg.protocol,
+                    'servo_ids': rig.servo_ids}), sys.stdout)
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
     try:
         while not stop.is_set():
@@ -256,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
             if deadline is not None and time.monotonic() >= deadline:
                 break
             if args.status_period > 0:
-                print(_status_line(rig), flush=True)
+                say(_status_line(rig), sys.stdout)
     finally:
         bench.stop()
     return 0

@@ -62,6 +62,7 @@ class _Servo:
     goal_rad: float
     velocity_rad_s: float = 0.0
     torque_on: bool = False
+    speed_limit_rad_s: float = math.inf     # the servo's own limit (Moving Speed register)
 
 
 def _build_model(cfg: SimRigConfig) -> Any:
@@ -157,7 +158,8 @@ class SimulatedRig(ServoPlant, TensionSource):
         if not s.torque_on:
             s.velocity_rad_s = 0.0
             return
-        vmax, gain = self.config.servo_max_speed_rad_s, self.config.servo_position_gain_per_s
+        vmax = min(self.config.servo_max_speed_rad_s, s.speed_limit_rad_s)
+        gain = self.config.servo_position_gain_per_s
         error = s.goal_rad - s.position_rad
         band = vmax / gain  # beyond this error the speed saturates
         if abs(error) > band:
@@ -203,6 +205,14 @@ class SimulatedRig(ServoPlant, TensionSource):
             if enabled and not servo.torque_on:
                 servo.goal_rad = servo.position_rad  # like a Dynamixel: hold where it is
             servo.torque_on = bool(enabled)
+
+    def set_speed_limit(self, servo_id: int, speed_rad_s: float | None,
+                        now_s: float | None = None) -> None:
+        """The servo's own speed limit (None: its top speed, ``servo_max_speed_rad_s``)."""
+        with self._lock:
+            servo = self._servo(servo_id)
+            self.advance(now_s)
+            servo.speed_limit_rad_s = math.inf if speed_rad_s is None else float(speed_rad_s)
 
     def servo_state(self, servo_id: int, now_s: float | None = None) -> ServoPlantState:
         with self._lock:
