@@ -121,6 +121,7 @@ class DynamixelEmulator:
         self._unplugged = threading.Event()
         self._wire_free_at = 0.0
         self._last_bytes_at = 0.0
+        self._looked_at: float | None = None
         self._epoch = time.monotonic()
         now = time.monotonic()
         for servo in self.servos.values():
@@ -239,6 +240,9 @@ class DynamixelEmulator:
                 time.sleep(0.005)
                 continue
             now = time.monotonic()
+            # these bytes came after the previous look at the pty: for the watchdog they
+            # count from then, so a late emulator thread never fires it
+            earliest, self._looked_at = self._looked_at or now, now
             if not data:
                 if self._decoder.buffer and now - self._last_bytes_at > _STALE_BYTES_S:
                     self.counters['stale_bytes'] += len(self._decoder.buffer)
@@ -247,7 +251,7 @@ class DynamixelEmulator:
                 continue
             self._last_bytes_at = now
             for packet in self._decoder.feed(data):
-                self._handle(pty, packet, now)
+                self._handle(pty, packet, now, earliest)
 
     def _close_pty(self) -> None:
         with self._lock:
@@ -260,7 +264,8 @@ class DynamixelEmulator:
     def _wire_s(self, n_bytes: int) -> float:
         return n_bytes * 10.0 / self.baud_rate if self.wire_timing else 0.0
 
-    def _handle(self, pty: PtyPair, packet: pk.Packet, arrival: float) -> None:
+    def _handle(self, pty: PtyPair, packet: pk.Packet, arrival: float,
+                earliest: float | None = None) -> None:
         self.received.append(packet)
         self.counters['packets'] += 1
         if not packet.valid:
@@ -276,7 +281,8 @@ class DynamixelEmulator:
             for servo in self.servos.values():
                 # a packet that arrived in time keeps the watchdog quiet, however late the
                 # emulator's thread gets to it
-                self._refresh(servo, now, heard_at=arrival if servo in heard else None)
+                heard_at = min(arrival, earliest or arrival) if servo in heard else None
+                self._refresh(servo, now, heard_at=heard_at)
             for servo in heard:
                 servo.last_packet_s = arrival
             replies = self._execute(packet)
