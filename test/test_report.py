@@ -63,7 +63,10 @@ def test_lateral_series_needs_a_zero_force_reference():
     rows.insert(0, {'_run': 'r', 'cycle': 1, 'force_x_n': 0.0, 'tip_x_m': 0.0, 'tip_z_m': 0.043,
                     'setpoint_cable_a_n': 0.0})
     [(force, d)] = lateral_series(rows)[0.0]
-    assert force == 0.1 and d == pytest.approx(np.hypot(0.01, 0.003))
+    # the paper's tip displacement: along the force (x), not the in-plane distance
+    assert force == 0.1 and d == pytest.approx(0.01)
+    rows[1]['force_x_n'], rows[1]['tip_x_m'] = -0.1, -0.01     # pushed toward -x
+    assert lateral_series(rows)[0.0] == [(0.1, pytest.approx(0.01))]
 
 
 def test_report_errors_are_one_line(tmp_path):

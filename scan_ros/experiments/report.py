@@ -5,11 +5,14 @@ From each run folder's ``steps.jsonl`` (written step by step by the experiment n
 * free-bending steps -> fit Young's modulus and the knot friction as the paper did
   (:func:`fit_model`, the one place that calls ``scan_ros.model.calibration``), then the
   tip error of every step with the fitted model;
-* stiffness steps -> tip displacement against lateral force, with the fitted model's.
+* stiffness steps -> tip displacement against lateral force, with the model's at the
+  fitted and at the nominal E. Tip displacement is the paper's (Sec. III-C, Fig. 9): how far
+  the tip moves along the lateral force, scan_base x (:func:`lateral_displacement_m`).
 
 Writes ``<first run>/report/`` (or ``out_dir``): ``tip_paths.png`` (paper Fig. 8(b)),
-``tip_error.png``, ``loading_unloading.png``, ``lateral_force.png``, ``summary.md`` and
-``summary.json``. Pure Python (numpy, scipy, matplotlib with the Agg backend), no rclpy.
+``tip_error.png``, ``loading_unloading.png``, ``lateral_force.png`` (drawn by
+:mod:`.report_plots`), ``summary.md`` and ``summary.json``. Pure Python (numpy, scipy,
+matplotlib with the Agg backend), no rclpy.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from scan_ros import names
+from scan_ros.experiments import report_plots as plots
+from scan_ros.experiments.report_plots import ModelLabel, steps_text
 from scan_ros.model import ScanModel, SolveError, load_parameters
 from scan_ros.model.parameters import ManipulatorParameters
 from scan_ros.recording import read_run_info, read_steps
@@ -194,107 +199,21 @@ def _mean_std(values: np.ndarray) -> tuple[float, float]:
     return float(np.mean(values)), float(np.std(values))
 
 
-# -- plots ------------------------------------------------------------------------------------
-def _pyplot():
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
+LATERAL_DEFINITION = 'along the force (x) from the tip with no lateral force'
+LATERAL_FORCES_N = np.linspace(0.0, 0.4, 17)
 
 
-def _save(fig, path: Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    _pyplot().close(fig)
+def lateral_displacement_m(tip_x_m: float, reference_x_m: float, force_x_n: float) -> float:
+    """The paper's tip displacement under a lateral tip force (Sec. III-C, Fig. 9).
 
-
-def plot_tip_paths(path: Path, rows, tips_fit, shapes_fit, tips_nominal) -> None:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 5.6))
-    mm = 1e3
-    a = CABLE_A
-    # predicted shapes at the whole-newton loading steps of the first cycle (Fig. 8(a))
-    shown = set()
-    for r, shape in zip(rows, shapes_fit, strict=True):
-        t = round(float(r.get(f'setpoint_{a}_n') or 0.0), 3)
-        if shape is None or r.get('direction') != 'load' or t in shown or t != round(t):
-            continue
-        shown.add(t)
-        ax.plot(shape[:, 0] * mm, shape[:, 2] * mm, color='0.75', lw=1, zorder=1)
-        backbone = r.get('backbone_m')
-        if backbone:
-            bb = np.asarray(backbone, dtype=float)
-            ax.plot(bb[:, 0] * mm, bb[:, 2] * mm, color='tab:blue', lw=0.8, alpha=0.5, zorder=1)
-    for direction, marker, color in (('load', 'o', 'tab:blue'), ('unload', 's', 'tab:orange')):
-        sel = [i for i, r in enumerate(rows) if usable(r) and r.get('direction') == direction]
-        if sel:
-            ax.scatter([rows[i]['tip_x_m'] * mm for i in sel],
-                       [rows[i]['tip_z_m'] * mm for i in sel], marker=marker,
-                       facecolors='none', edgecolors=color, s=36, zorder=3,
-                       label=f'measured tip ({"loading" if direction == "load" else "unloading"})')
-    order = np.isfinite(tips_fit[:, 0])
-    ax.plot(tips_fit[order, 0] * mm, tips_fit[order, 2] * mm, '-', color='tab:red', lw=1.2,
-            zorder=2, label='model, fitted E and friction')
-    order = np.isfinite(tips_nominal[:, 0])
-    ax.plot(tips_nominal[order, 0] * mm, tips_nominal[order, 2] * mm, ':', color='0.3',
-            lw=1, zorder=2, label='model, starting parameters')
-    ax.set_xlabel('tip x [mm]')
-    ax.set_ylabel('tip z [mm]')
-    ax.set_title('Free bending: measured and predicted tip paths (cf. paper Fig. 8(b))')
-    ax.set_aspect('equal', adjustable='datalim')
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, loc='lower left')
-    _save(fig, path)
-
-
-def plot_tip_error(path: Path, rows, errors_fit, errors_nominal, clean=None) -> None:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.0, 3.6))
-    steps = np.array([r.get('step', i + 1) for i, r in enumerate(rows)])
-    clean = np.ones(len(rows), dtype=bool) if clean is None else np.asarray(clean)
-    ax.bar(steps[clean], errors_fit[clean] * 1e3, color='tab:red', alpha=0.8,
-           label='fitted model')
-    if not clean.all():
-        ax.bar(steps[~clean], errors_fit[~clean] * 1e3, color='none', edgecolor='tab:red',
-               hatch='///', label='fitted model, step left out of the fit')
-    ax.plot(steps, errors_nominal * 1e3, 'k.', ms=4, label='starting parameters')
-    mean, std = _mean_std(errors_fit)
-    if math.isfinite(mean):
-        ax.axhline(mean * 1e3, color='tab:red', lw=1, ls='--',
-                   label=f'mean {mean * 1e3:.2f} ± {std * 1e3:.2f} mm')
-    ax.axhline(PAPER_TIP_ERROR_MM[0], color='tab:green', lw=1, ls=':',
-               label=f'paper {PAPER_TIP_ERROR_MM[0]} ± {PAPER_TIP_ERROR_MM[1]} mm')
-    ax.set_xlabel('step')
-    ax.set_ylabel('tip error [mm]')
-    ax.set_title('Tip error per step (bending plane)')
-    ax.grid(True, axis='y', alpha=0.3)
-    ax.legend(fontsize=8)
-    _save(fig, path)
-
-
-def plot_loading_unloading(path: Path, rows, tips_fit) -> None:
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.8))
-    a = CABLE_A
-    for direction, marker, color in (('load', 'o', 'tab:blue'), ('unload', 's', 'tab:orange')):
-        sel = [i for i, r in enumerate(rows) if r.get('direction') == direction]
-        t = np.array([tension(rows[i], a) for i in sel])
-        for ax, k, name in ((axes[0], 0, 'x'), (axes[1], 2, 'z')):
-            measured = np.array([rows[i].get(f'tip_{name}_m') if usable(rows[i]) else np.nan
-                                 for i in sel], dtype=float)
-            label = 'loading' if direction == 'load' else 'unloading'
-            ax.scatter(t, measured * 1e3, marker=marker, facecolors='none', edgecolors=color,
-                       s=30, label=f'measured, {label}')
-            order = np.argsort(t, kind='stable')
-            ax.plot(t[order], tips_fit[sel][order, k] * 1e3, '-', color=color, lw=1,
-                    label=f'model, {label}')
-    for ax, name in ((axes[0], 'x'), (axes[1], 'z')):
-        ax.set_xlabel(f'tension {a} [N]')
-        ax.set_ylabel(f'tip {name} [mm]')
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle('Loading against unloading (knot friction hysteresis)')
-    _save(fig, path)
+    The distance the tip moved along the force (scan_base x, signed so that moving with the
+    force is positive) from where it was under the same cable tension with no lateral force.
+    The paper measures stiffness by this "X displacement" ("cable tension would not result
+    in significant change in X displacement"; free lateral stiffness = tip displacement /
+    force = 26.61 mm / 0.4 N = 66.53 mm/N). The one definition of the report, the README and
+    the model's figures; the tip's drop along z is not part of it.
+    """
+    return math.copysign(1.0, force_x_n) * (tip_x_m - reference_x_m)
 
 
 def lateral_series(rows: list[dict[str, Any]]) -> dict[float, list[tuple[float, float]]]:
@@ -312,58 +231,54 @@ def lateral_series(rows: list[dict[str, Any]]) -> dict[float, list[tuple[float, 
         t = round(float(ref.get(f'setpoint_{a}_n') or 0.0), 3)
         series = out.setdefault(t, [])
         for r in group:
-            f = abs(float(r.get('force_x_n') or 0.0))
-            if f > 0 and usable(r):
-                d = math.hypot(r['tip_x_m'] - ref['tip_x_m'], r['tip_z_m'] - ref['tip_z_m'])
-                series.append((f, d))
+            f = float(r.get('force_x_n') or 0.0)
+            if f != 0 and usable(r):
+                series.append((abs(f), lateral_displacement_m(r['tip_x_m'], ref['tip_x_m'], f)))
     return out
 
 
 def model_lateral(params: ManipulatorParameters, tension_n: float, forces: np.ndarray,
                   direction: float = 1.0) -> np.ndarray:
-    """Model tip displacement [m] under lateral force at a held cable tension."""
+    """Model tip displacement [m] (:func:`lateral_displacement_m`) under lateral forces
+    [N, magnitudes] at a held cable tension."""
     model = ScanModel(params)
     ref = model.solve(tension_n, 0.0)
     out, shape = [], ref
     for f in forces:
+        force_x = math.copysign(float(f), direction)
         try:
-            shape = model.solve(tension_n, 0.0, tip_force_n=(direction * f, 0.0, 0.0),
-                                initial=shape)
-            out.append(float(np.linalg.norm((shape.tip_position_m - ref.tip_position_m)[[0, 2]])))
+            shape = model.solve(tension_n, 0.0, tip_force_n=(force_x, 0.0, 0.0), initial=shape)
+            out.append(lateral_displacement_m(shape.tip_position_m[0], ref.tip_position_m[0],
+                                              force_x if f else direction))
         except SolveError:
             out.append(math.nan)
     return np.array(out)
 
 
-def plot_lateral(path: Path, measured: dict[float, list[tuple[float, float]]],
-                 params: ManipulatorParameters, direction: float) -> dict[str, Any]:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+def lateral_report(path: Path, measured: dict[float, list[tuple[float, float]]],
+                   models: list[tuple[ModelLabel, ManipulatorParameters]],
+                   direction: float) -> dict[str, Any]:
+    """Draw lateral_force.png; returns the measured series and the model at the paper's
+    forces, for the summary."""
     tensions = sorted(set(measured) | set(PAPER_LATERAL))
-    forces = np.linspace(0.0, 0.4, 17)
-    colors = ['tab:blue', 'tab:orange', 'tab:green', 'tab:purple', 'tab:brown']
-    out: dict[str, Any] = {}
-    for k, t in enumerate(tensions):
-        color = colors[k % len(colors)]
-        pred = model_lateral(params, t, forces, direction)
-        ax.plot(forces, pred * 1e3, '-', color=color, lw=1, label=f'model, {t:g} N tension')
-        if t in measured and measured[t]:
+    curves = [(label, {t: model_lateral(params, t, LATERAL_FORCES_N, direction)
+                       for t in tensions}) for label, params in models]
+    plots.plot_lateral(path, LATERAL_FORCES_N, curves, measured, PAPER_LATERAL,
+                       LATERAL_DEFINITION)
+    out: dict[str, Any] = {'definition': 'tip displacement ' + LATERAL_DEFINITION,
+                           'measured': {}, 'model_mm': {}, 'paper_mm': {}}
+    for t in tensions:
+        if measured.get(t):
             f, d = zip(*sorted(measured[t]), strict=True)
-            ax.plot(f, np.array(d) * 1e3, 'o', color=color, mfc='none',
-                    label=f'measured, {t:g} N tension')
-            out[f'{t:g}'] = {'force_n': list(f), 'displacement_m': list(d)}
+            out['measured'][f'{t:g}'] = {'force_n': list(f), 'displacement_m': list(d)}
         if t in PAPER_LATERAL:
-            pf, pd = zip(*PAPER_LATERAL[t].items(), strict=True)
-            ax.plot(pf, pd, 'x', color=color, ms=8, label=f'paper, {t:g} N tension')
-    if not measured:
-        ax.text(0.98, 0.03, 'no stiffness run in this report: model and paper values only',
-                transform=ax.transAxes, fontsize=8, ha='right', va='bottom')
-    ax.set_xlabel('lateral tip force [N]')
-    ax.set_ylabel('tip displacement [mm]')
-    ax.set_title('Lateral force against tip displacement (cf. paper Fig. 9)')
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
-    _save(fig, path)
+            out['paper_mm'][f'{t:g}'] = {f'{f:g}': v for f, v in PAPER_LATERAL[t].items()}
+            forces = sorted(PAPER_LATERAL[t])
+            out['model_mm'][f'{t:g}'] = {
+                label.kind: {f'{f:g}': v * 1e3 for f, v in
+                             zip(forces, model_lateral(params, t, np.array(forces), direction),
+                                 strict=True)}
+                for label, params in models}
     return out
 
 
@@ -424,7 +339,8 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
     truth = _truth(infos)
     if truth:
         summary['simulated_truth'] = truth
-    fitted = start
+    nominal_label = ModelLabel('nominal', start.youngs_modulus_pa, start.friction_coefficient)
+    models: list[tuple[ModelLabel, ManipulatorParameters]] = [(nominal_label, start)]
     if free:
         reasons = exclusions(free)
         fitted_mask = np.array([not why for why in reasons])
@@ -456,20 +372,30 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
             'length_mm': length_mm,
             'starting_parameters_mean_mm': mean0 * 1e3, 'starting_parameters_std_mm': std0 * 1e3,
             'fitted_steps_mean_mm': mean_c * 1e3, 'fitted_steps_std_mm': std_c * 1e3,
-            'fitted_steps': int(np.count_nonzero(fitted_mask)),
+            'fitted_steps': int(np.count_nonzero(fitted_mask & np.isfinite(err_fit))),
+            'all_steps': int(np.count_nonzero(np.isfinite(err_fit))),
             'step_exclusion': reasons,
             'per_step_mm': [None if not math.isfinite(e) else e * 1e3 for e in err_fit]}
-        plot_tip_paths(out / PLOTS[0], free, tips_fit, shapes_fit, tips_nom)
-        plot_tip_error(out / PLOTS[1], free, err_fit, err_nom, fitted_mask)
-        plot_loading_unloading(out / PLOTS[2], free, tips_fit)
+        fitted_label = ModelLabel('fitted', fit.youngs_modulus_pa, fit.friction_coefficient)
+        plots.plot_tip_paths(out / PLOTS[0], free, tips_fit, shapes_fit, fitted_label)
+        plots.plot_tip_error(out / PLOTS[1], free, err_fit, err_nom, fitted_mask,
+                             fitted_label, nominal_label, PAPER_TIP_ERROR_MM)
+        plots.plot_loading_unloading(out / PLOTS[2], free,
+                                     np.array([tension(r, CABLE_A) for r in free]), tips_fit,
+                                     fitted_mask, fitted_label)
+        models.insert(0, (fitted_label, fitted))
     else:
         for name in PLOTS[:3]:
-            _placeholder(out / name, 'no free-bending steps in this report')
+            plots.placeholder(out / name, 'no free-bending steps in this report')
     direction = 1.0
     for info in infos:
         direction = float((info.get('protocol_config') or {}).get('force_direction', direction))
     measured = lateral_series(stiff)
-    summary['lateral'] = plot_lateral(out / PLOTS[3], measured, fitted, direction)
+    lateral = lateral_report(out / PLOTS[3], measured, models, direction)
+    summary['lateral'] = lateral['measured']
+    summary['lateral_definition'] = lateral['definition']
+    summary['lateral_model_mm'] = lateral['model_mm']
+    summary['paper']['lateral_mm'] = lateral['paper_mm']
     stiffness = {}
     for t, series in measured.items():
         if series:
@@ -482,28 +408,45 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
     return out
 
 
-def _placeholder(path: Path, text: str) -> None:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5, 2))
-    ax.text(0.5, 0.5, text, ha='center', va='center')
-    ax.axis('off')
-    _save(fig, path)
-
-
 def _exclusion_text(excluded: dict[str, int]) -> str:
     parts = []
     if excluded.get('unsettled'):
-        parts.append(f"{excluded['unsettled']} steps that did not settle")
+        n = excluded['unsettled']
+        parts.append(f"{steps_text(n)} that did not settle")
     if excluded.get('overshoot'):
-        parts.append(f"{excluded['overshoot']} steps whose tension overshot the setpoint (the "
-                     'cable reversed within the step)')
+        parts.append(f"{steps_text(excluded['overshoot'])} whose tension overshot the setpoint "
+                     '(the cable reversed within the step)')
     if excluded.get('stuck'):
-        parts.append(f"{excluded['stuck']} steps where the knots stuck after a reversal (the "
-                     'tension changed, the tip did not move)')
+        parts.append(f"{steps_text(excluded['stuck'])} where the knots stuck after a reversal "
+                     '(the tension changed, the tip did not move)')
     if not parts:
         return ''
     return '; left out: ' + ' and '.join(parts) + ', which a model with one sliding ' \
         'direction per step cannot describe'
+
+
+def _lateral_markdown(s: dict[str, Any]) -> list[str]:
+    model = s.get('lateral_model_mm') or {}
+    paper = s['paper'].get('lateral_mm') or {}
+    stiff = s.get('lateral_stiffness_mm_per_n') or {}
+    lines = ['## Lateral stiffness', '',
+             f"Tip displacement {LATERAL_DEFINITION} (the paper's, Sec. III-C).", '']
+    kinds = sorted({kind for by_kind in model.values() for kind in by_kind})
+    if model:
+        lines += ['| cable tension | lateral force | ' +
+                  ' | '.join(f'model, {k} E' for k in kinds) + ' | paper |',
+                  '|---|---|' + '---|' * (len(kinds) + 1)]
+        for t, forces in paper.items():
+            for f, mm in forces.items():
+                cells = [f"{model.get(t, {}).get(k, {}).get(f, math.nan):.2f} mm" for k in kinds]
+                lines.append(f'| {t} N | {f} N | ' + ' | '.join(cells) + f' | {mm:.2f} mm |')
+        lines.append('')
+    for t, v in stiff.items():
+        lines.append(f'- measured, {t} N cable tension: {v:.2f} mm/N '
+                     f"(paper, no tension: {s['paper']['lateral_stiffness_mm_per_n']} mm/N)")
+    if stiff:
+        lines.append('')
+    return lines
 
 
 def summary_markdown(s: dict[str, Any]) -> str:
@@ -518,7 +461,7 @@ def summary_markdown(s: dict[str, Any]) -> str:
         tip = s['tip_error']
         p = s['paper']
         lines += ['## Calibration (free bending)', '',
-                  '| | fitted | starting value | paper |' +
+                  '| | fitted | nominal (fit start) | paper |' +
                   (' simulated truth |' if 'simulated_truth' in s else ''),
                   '|---|---|---|---|' + ('---|' if 'simulated_truth' in s else '')]
         truth = s.get('simulated_truth', {})
@@ -534,34 +477,35 @@ def summary_markdown(s: dict[str, Any]) -> str:
             f"{s['starting_parameters']['friction_coefficient']:.4f} | "
             f"{p['friction_coefficient']:.2f} |" +
             (f' {mu_true:.4f} |' if mu_true is not None else (' |' if truth else '')))
-        lines += ['', f"Fit: {cal['samples']} steps, {cal['evaluations']} evaluations, "
+        n_all = tip.get('all_steps', cal['samples'])
+        pct = 100 / tip['length_mm']
+        lines += ['', f"Fit: {steps_text(cal['samples'])}, {cal['evaluations']} evaluations, "
                   f"{'converged' if cal['success'] else 'NOT converged'} ({cal['message']})"
                   + _exclusion_text(cal.get('excluded_steps') or {}) + '.', '',
                   '## Tip error', '',
                   '| | mean ± std [mm] | % of the flexible length |',
                   '|---|---|---|',
-                  f"| this run, fitted model | {tip['mean_mm']:.3f} ± {tip['std_mm']:.3f} | "
-                  f"{tip['mean_percent_of_length']:.3f} % ± {tip['std_percent_of_length']:.3f} % |",
-                  f"| this run, fitted model, the {tip['fitted_steps']} fitted steps | "
+                  f"| fitted model, all {steps_text(n_all)} | {tip['mean_mm']:.3f} ± "
+                  f"{tip['std_mm']:.3f} | {tip['mean_percent_of_length']:.3f} % ± "
+                  f"{tip['std_percent_of_length']:.3f} % |",
+                  f"| fitted model, the {steps_text(tip['fitted_steps'], 'fitted step')} | "
                   f"{tip['fitted_steps_mean_mm']:.3f} ± {tip['fitted_steps_std_mm']:.3f} | "
-                  f"{tip['fitted_steps_mean_mm'] / tip['length_mm'] * 100:.3f} % |",
-                  f"| this run, starting parameters | {tip['starting_parameters_mean_mm']:.3f} ± "
+                  f"{tip['fitted_steps_mean_mm'] * pct:.3f} % ± "
+                  f"{tip['fitted_steps_std_mm'] * pct:.3f} % |",
+                  f"| nominal parameters, all {steps_text(n_all)} | "
+                  f"{tip['starting_parameters_mean_mm']:.3f} ± "
                   f"{tip['starting_parameters_std_mm']:.3f} | "
-                  f"{tip['starting_parameters_mean_mm'] / tip['length_mm'] * 100:.3f} % |",
+                  f"{tip['starting_parameters_mean_mm'] * pct:.3f} % ± "
+                  f"{tip['starting_parameters_std_mm'] * pct:.3f} % |",
                   f"| paper (Sec. III-B) | {p['tip_error_mean_mm']:.2f} ± "
                   f"{p['tip_error_std_mm']:.2f} | "
-                  f"{p['tip_error_mean_mm'] / tip['length_mm'] * 100:.3f} % ± "
-                  f"{p['tip_error_std_mm'] / tip['length_mm'] * 100:.3f} % |", '',
-                  f"Flexible length {tip['length_mm']:.0f} mm (paper). The paper prints "
+                  f"{p['tip_error_mean_mm'] * pct:.3f} % ± "
+                  f"{p['tip_error_std_mm'] * pct:.3f} % |", '',
+                  f"Flexible length {tip['length_mm']:.0f} mm (paper). The paper fitted all its "
+                  "steps, so compare it with the fitted steps' row. It prints "
                   '1.074 % ± 0.064 % for 0.41 ± 0.24 mm; 0.41/38 is 1.08 % and 0.24/38 is '
                   '0.63 %, so its percentage spread looks mistyped.', '']
-    stiff = s.get('lateral_stiffness_mm_per_n') or {}
-    if stiff:
-        lines += ['## Lateral stiffness', '']
-        for t, v in stiff.items():
-            lines.append(f'- {t} N cable tension: {v:.2f} mm/N '
-                         f"(paper, no tension: {s['paper']['lateral_stiffness_mm_per_n']} mm/N)")
-        lines.append('')
+    lines += _lateral_markdown(s)
     lines += ['## Plots', ''] + [f'- [{p}]({p})' for p in s['plots']] + ['']
     if s.get('topics'):
         lines += ['## Recorded topics', '', '| topic | messages |', '|---|---|']
