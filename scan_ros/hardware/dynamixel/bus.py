@@ -1,4 +1,7 @@
-"""The real servo bus: MX-28 servos through dynamixel_sdk 4.1.0, Protocol 1.0 or 2.0.
+"""The real servo bus: MX-28 servos through dynamixel_sdk, Protocol 1.0 or 2.0.
+
+Works with dynamixel_sdk 4.0.3 (apt's ros-jazzy-dynamixel-sdk on the bench) and 4.1.0 (the
+PyPI pin of the development environment); ``dev.sh test`` runs the driver tests against both.
 
 One cycle is one GroupSyncWrite of goal positions and one group read of every servo's
 state: a BULK_READ on Protocol 1.0 (the contiguous block torque_enable..moving, plus the
@@ -39,13 +42,22 @@ PING_ATTEMPTS = 3       # pings per servo at open before it counts as absent
 
 class WaitingPortHandler(PortHandler):
     """dynamixel_sdk's PortHandler, but a read with nothing to read sleeps in select()
-    (up to READ_WAIT_S) instead of returning at once.
+    (up to READ_WAIT_S) instead of returning at once, and every instruction starts on an
+    empty receive buffer.
 
     The SDK's rxPacket calls readPort in a loop until the status packet is complete, so with
     the stock handler it spins a CPU core (and holds the GIL) for the whole reply time. Here
     it waits for the bytes in the kernel and wakes the moment they arrive; packet handling,
     timeouts and results are the SDK's own.
+
+    Both packet handlers call ``clearPort`` before they send an instruction. dynamixel_sdk
+    4.1.0 discards the received bytes there; 4.0.3 only flushes the output, so a status
+    packet that came after the SDK had given up on it stays in the buffer and every later
+    reply is read out of step. Discarding them here gives both versions 4.1.0's behaviour.
     """
+
+    def clearPort(self):
+        self.ser.reset_input_buffer()
 
     def readPort(self, length):
         data = self.ser.read(length)
