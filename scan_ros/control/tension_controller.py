@@ -70,7 +70,7 @@ class TensionControllerConfig:
         0.3, 'fraction of a lower secant the stiffness estimate moves by', low=0.0, high=1.0)
     max_tension_n: float = setting(10.0, 'at or above this reading: back off [N]',
                                    low=0.0, high=100.0)
-    max_setpoint_n: float = setting(9.0, 'setpoints are clamped to this [N]',
+    max_setpoint_n: float = setting(9.0, 'setpoints are clamped to this (below max_tension_n) [N]',
                                     low=0.0, high=100.0)
     release_speed_m_s: float = setting(0.002, 'back-off speed above max_tension_n [m/s]',
                                        low=1e-6, high=1.0)

@@ -57,9 +57,11 @@ class CameraNodeConfig(CameraSourceConfig, TrackerConfig, SimCameraConfig):
     calibration_file: str = setting('', 'calibration YAML written by camera_calibrate; empty '
                                     'with source sim = the simulated camera\'s exact model',
                                     read_only=True)
-    frame_id: str = setting(names.BASE_FRAME, 'frame of the published tip and backbone',
+    frame_id: str = setting(names.BASE_FRAME, 'frame of the published tip, backbone and '
+                            'tip error',
                             read_only=True)
-    publish_debug_image: bool = setting(False, 'publish the annotated JPEG debug image')
+    publish_debug_image: bool = setting(False, 'publish the annotated JPEG debug image (walk '
+                                        'green, bridged yellow, tip a white cross, state text)')
     debug_image_rate_hz: float = setting(5.0, 'most debug images per second', low=0.1,
                                          high=120.0)
     debug_jpeg_quality: int = setting(80, 'JPEG quality of the debug image', low=10, high=100)

@@ -34,11 +34,11 @@ from scan_ros.nodes.runner import run_node
 class ModelNodeConfig:
     model_file: str = setting('', 'manipulator geometry/material YAML; empty = the shipped '
                               'config/scan_manipulator.yaml', read_only=True)
-    youngs_modulus_pa: float = setting(0.0, "Young's modulus; > 0 overrides the model file",
+    youngs_modulus_pa: float = setting(0.0, "Young's modulus [Pa]; > 0 overrides the model file",
                                        low=0.0, high=3e11, read_only=True)
     friction_coefficient: float = setting(-1.0, 'knot friction; >= 0 overrides the model file',
                                           low=-1.0, high=0.99, read_only=True)
-    cable_radius_m: float = setting(0.0, 'cable distance from the axis; > 0 overrides the file',
+    cable_radius_m: float = setting(0.0, 'cable distance from the axis [m]; > 0 overrides the file',
                                     low=0.0, high=0.01, read_only=True)
     frame_id: str = setting(names.BASE_FRAME, 'frame of every output', read_only=True)
     strain_warn_fraction: float = setting(0.8, 'WARN when the peak strain passes this fraction '
@@ -46,7 +46,7 @@ class ModelNodeConfig:
     max_rate_hz: float = setting(200.0, 'solve at most this often; newer samples replace older',
                                  low=1.0, high=2000.0, read_only=True)
     sliding_deadband_n: float = setting(0.02, 'tension change that flips the friction direction '
-                                        '(pulling vs releasing)', low=0.0, high=1.0)
+                                        '(pulling vs releasing) [N]', low=0.0, high=1.0)
 
 
 def frame_pose(frame) -> Pose:

@@ -32,7 +32,8 @@ class SimRigNodeConfig:
                                'empty = the shipped config/sim_rig.yaml', read_only=True)
     virtual_bench: bool = setting(False, 'also expose the rig on pseudo-terminals '
                                   '(the virtual_bench devices)', read_only=True)
-    max_tip_force_n: float = setting(2.0, 'tip forces above this are refused [N]',
+    max_tip_force_n: float = setting(2.0, 'wrenches with a larger force, or not in scan_base, '
+                                     'are refused [N]',
                                      low=0.0, high=100.0)
 
 

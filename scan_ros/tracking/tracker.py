@@ -57,7 +57,8 @@ class TrackerConfig:
                                   'background', low=1.0, high=255.0)
     marker_color: str = setting('none', 'colour of the tip marker; none = track the tube end',
                                 choices=MARKER_COLORS)
-    marker_diameter_m: float = setting(0.0035, 'diameter of the tip marker [m]',
+    marker_diameter_m: float = setting(0.0035, 'diameter of the tip marker (one seen at under '
+                                       '60 % of its area is not trusted) [m]',
                                        low=0.0005, high=0.02)
     marker_offset_m: float = setting(0.0, 'marker centre beyond the tip along the tip axis [m]',
                                      low=-0.02, high=0.02)
@@ -71,7 +72,8 @@ class TrackerConfig:
                                     low=0.0, high=0.1)
     max_tip_speed_m_s: float = setting(0.3, 'fastest plausible tip speed [m/s]',
                                        low=0.0, high=10.0)
-    confirm_frames: int = setting(2, 'agreeing frames needed to (re)start a track',
+    confirm_frames: int = setting(2, 'agreeing frames needed to (re)start a track or to '
+                                  'accept a jump',
                                   low=1, high=30)
     backbone_points: int = setting(39, 'points of the published backbone polyline',
                                    low=2, high=500)

@@ -31,11 +31,13 @@ class CameraSourceConfig:
                           low=16, high=8192, read_only=True)
     fps: float = setting(30.0, 'frame rate asked of the camera (and of the sim) [1/s]',
                          low=0.5, high=480.0, read_only=True)
-    pixel_format: str = setting('MJPG', 'V4L2 pixel format', choices=PIXEL_FORMATS,
+    pixel_format: str = setting('MJPG', 'V4L2 pixel format (UVC cameras give high '
+                                'resolutions only as MJPG)', choices=PIXEL_FORMATS,
                                 read_only=True)
     file_path: str = setting('', 'video file or image folder to replay (source file)',
                              read_only=True)
-    file_loop: bool = setting(False, 'replay the file again from the start at its end',
+    file_loop: bool = setting(False, 'replay the file again from the start at its end '
+                              '(otherwise the camera status turns WARN "replay finished")',
                               read_only=True)
     file_rate_hz: float = setting(0.0, 'replay rate; 0 = as recorded (folders: 30)',
                                   low=0.0, high=1000.0, read_only=True)

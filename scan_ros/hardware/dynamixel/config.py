@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 from scan_ros.config import ConfigError, setting
 
-# Rates dynamixel_sdk 4.1.0's PortHandler accepts (getCFlagBaud); anything else fails.
+# Rates dynamixel_sdk's PortHandler accepts (getCFlagBaud, the same list in 4.0.3 and 4.1.0);
+# anything else fails.
 SDK_BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
                   1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
@@ -19,7 +20,9 @@ class DynamixelConfig:
     port: str = setting('/dev/ttyUSB0', 'serial port of the bus; prefer a stable '
                         '/dev/serial/by-id/... path so a replugged adapter is found again',
                         read_only=True)
-    baud_rate: int = setting(1000000, 'bus baud rate [bit/s]; must match the servos',
+    baud_rate: int = setting(1000000, 'bus baud rate [bit/s]; must match the servos and be a '
+                             'rate dynamixel_sdk accepts (57600, 115200, 1000000, 2000000, '
+                             '3000000, ...; not 250000 or 2250000)',
                              low=9600, high=4000000, read_only=True)
     protocol: float = setting(1.0, 'Dynamixel protocol: 1.0 (stock MX-28 firmware) or 2.0 '
                               '(MX-28(2.0) firmware)', low=1.0, high=2.0, read_only=True)

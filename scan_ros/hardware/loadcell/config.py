@@ -38,11 +38,15 @@ class SerialTensionConfig:
     parity: str = setting('none', 'parity (8 data bits)', choices=('none', 'even', 'odd'),
                           read_only=True)
     stop_bits: int = setting(1, 'stop bits', low=1, high=2, read_only=True)
-    format: str = setting('ascii_line', 'frame format of the display', choices=FORMATS,
+    format: str = setting('ascii_line', 'frame format of the display (see Formats)',
+                          choices=FORMATS,
                           read_only=True)
-    checksum: str = setting('none', 'ascii_line: checksum at the end of each line',
+    checksum: str = setting('none', 'ascii_line: xor_hex = two ASCII-hex digits end '
+                            'each line, the XOR of the bytes before them',
                             choices=CHECKSUMS, read_only=True)
-    unit: str = setting('kg', 'unit the display shows when a frame names none',
+    unit: str = setting('kg', 'unit the display shows when a frame names none (a unit '
+                        'in the frame wins); kg and lb mean kgf and lbf. Quote N in '
+                        'YAML: unquoted N reads as false',
                         choices=UNITS, read_only=True)
     scale: list[float] = setting([1.0, 1.0], 'per-channel gain on the force in N',
                                  low=-1000.0, high=1000.0)
@@ -55,7 +59,8 @@ class SerialTensionConfig:
         low=0, high=65534, read_only=True)
     modbus_function: int = setting(3, 'modbus_rtu: 3 = holding, 4 = input registers',
                                    low=3, high=4, read_only=True)
-    modbus_value_type: str = setting('int32', 'modbus_rtu: register pair as int32 or float32',
+    modbus_value_type: str = setting('int32', 'modbus_rtu: register pair as an int32 scaled '
+                                     'by modbus_decimals, or an IEEE float32',
                                      choices=VALUE_TYPES, read_only=True)
     modbus_word_order: str = setting('ABCD', 'modbus_rtu: byte order of the pair, '
                                      'ABCD = high word first', choices=WORD_ORDERS,
@@ -120,7 +125,9 @@ class TensionNodeConfig(SerialTensionConfig):
     Loadable without ROS: ``load_section(TensionNodeConfig, path, 'tension_node')``.
     """
 
-    backend: str = setting('serial', 'where tensions come from', choices=('serial', 'sim'),
+    backend: str = setting('serial', 'serial: the pyserial sensor built from the '
+                           'parameters below; sim: the simulated rig\'s sensor injected '
+                           'in-process', choices=('serial', 'sim'),
                            read_only=True)
     poll_timeout_s: float = setting(0.05, 'longest wait of the reader thread per poll',
                                     low=0.001, high=1.0, read_only=True)

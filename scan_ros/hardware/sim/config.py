@@ -49,7 +49,8 @@ class SimRigConfig:
     friction_coefficient: float = setting(
         -1.0, 'true routing-knot friction coefficient; < 0 = the model file value',
         low=-1.0, high=1.0)
-    tip_force_n: list = setting([0.0, 0.0, 0.0], 'initial external tip force in scan_base [N]')
+    tip_force_n: list = setting([0.0, 0.0, 0.0],
+                                'initial external tip force (the XYZ stage) in scan_base [N]')
     solve_tolerance_m: float = setting(
         1e-7, 'cable-length residual at which a tension solve has converged [m]',
         low=1e-12, high=1e-3)

@@ -55,8 +55,11 @@ class VirtualBenchConfig:
     loadcell_rate_hz: float = setting(50.0, 'frames per second of each display',
                                       low=0.1, high=2000.0)
     loadcell_unit: str = setting('kg', 'unit the displays show', choices=('kg', 'N', 'g', 'lb'))
-    link_dir: str = setting('', 'folder for stable symlinks to the ports; empty = none')
-    ports_file: str = setting('', 'write the port paths to this JSON file; empty = none')
+    link_dir: str = setting('', 'folder for stable symlinks <link_dir>/servo_bus, '
+                            '<link_dir>/cable_a, ... (they survive an unplug/replug); '
+                            'empty = none')
+    ports_file: str = setting('', 'write {port name: path} as JSON to this file (removed '
+                              'on exit); empty = none')
 
 
 class Device(Protocol):
