@@ -11,7 +11,13 @@
   <maintainer email="scan-bench@example.org">SCAN bench team</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every key resolves in ros/rosdistro (jazzy/distribution.yaml, rosdep/base.yaml,
+       rosdep/python.yaml): test/data/rosdep_keys.yaml, made by scripts/rosdep_keys.py, and
+       test/test_package_dependencies.py check that, and that every import is declared. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -19,6 +25,8 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>dynamixel_sdk</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
@@ -26,8 +34,8 @@
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- pip package (no Ubuntu package); it installs mcap as well -->
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,8 +1,10 @@
-"""Pin of the Protocol 1.0 bulk-read workaround (dynamixel_sdk 4.1.0's GroupBulkRead is broken).
+"""Pin of the Protocol 1.0 bulk-read workaround (dynamixel_sdk's GroupBulkRead is broken).
 
-If the first test fails, the SDK has been fixed: the workaround in
-scan_ros/hardware/dynamixel/bus.py (Protocol1BulkRead) may then go. The others fail if
-DynamixelBus ever goes back to the SDK's GroupBulkRead on Protocol 1.0.
+Broken from 3.8.2 on, in both versions the project meets: apt's 4.0.3 on the bench and
+PyPI's 4.1.0 (``dev.sh test`` runs this file with each). If the first test fails, that SDK
+has been fixed: the workaround in scan_ros/hardware/dynamixel/bus.py (Protocol1BulkRead) may
+then go. The others fail if DynamixelBus ever goes back to the SDK's GroupBulkRead on
+Protocol 1.0.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def test_sdk_group_bulk_read_is_broken_on_protocol_1(emulator):
 def test_workaround_sends_the_documented_packet_and_keeps_error_bytes(emulator):
     port = WaitingPortHandler(emulator.path)
     assert port.openPort()
-    items = [(1, 0x1E, 2), (2, 0x24, 2)]     # the notes' example: id1 2 bytes@0x1E, id2 @0x24
+    items = [(1, 0x1E, 2), (2, 0x24, 2)]     # id 1: 2 bytes at 0x1E, id 2: 2 bytes at 0x24
     emulator.inject(2, 'overload')
     replies = Protocol1BulkRead(port, PacketHandler(1.0), items).txrx()
     assert emulator.received[-1].raw == bytes.fromhex('FFFFFE09920002011E0202241D')
