@@ -15,7 +15,8 @@ from scan_ros.hardware.dynamixel import packets as pk
 
 ROOT = Path(__file__).resolve().parent.parent
 
-# (name, address, size) straight from /work/shared/notes/hardware.md sections 1.2 and 1.3
+# (name, address, size) straight from the ROBOTIS e-Manual's MX-28 (Protocol 1.0) and
+# MX-28(2.0) control tables (docs/devices.md)
 P1_FACTS = [('model_number', 0, 2), ('id', 3, 1), ('baud_rate', 4, 1),
             ('return_delay_time', 5, 1), ('cw_angle_limit', 6, 2), ('ccw_angle_limit', 8, 2),
             ('temperature_limit', 11, 1), ('max_torque', 14, 2), ('status_return_level', 16, 1),

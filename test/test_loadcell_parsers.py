@@ -1,4 +1,5 @@
-"""Load-cell frame parsers: the worked examples of hardware.md §5, malformed input, chunking."""
+"""Load-cell frame parsers: the indicator manuals' examples (docs/devices.md), malformed
+input, chunking."""
 
 from __future__ import annotations
 

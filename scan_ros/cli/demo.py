@@ -2,7 +2,7 @@
 then calibration and the report.
 
     python -m scan_ros.cli.demo            # scripts/dev.sh demo; prints where the report is
-    python -m scan_ros.cli.demo --cycles 1 --output /tmp/runs
+    python -m scan_ros.cli.demo --cycles 1 --output runs
 
 Everything runs in this process through bringup: one simulated rig (whose manipulator is
 made to differ from the nominal model, as a real one does: --true-modulus-gpa,

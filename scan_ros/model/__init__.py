@@ -10,10 +10,11 @@ Decisions where the paper is mistyped or inconsistent (details in each module):
   inside the product (manipulator.py).
 * Parallel pivots: the paper says the CCAFP's two parallel couples halve a planar CAFP's
   displacement. Taken literally (``pivots_per_joint: 2``) the joint is 109 N mm/rad, about
-  twice what the paper's own FEA (45.5) and experiments (about 62-67, shared/notes/models.md)
-  show. We ship ``pivots_per_joint: 1`` (one planar CAFP of the two tubes' beams per joint,
-  54.7 N mm/rad with the Eq. 11 sections at E = 67 GPa), the reading closest to both the FEA
-  and the experiments with the paper's calibrated E, and keep the literal reading selectable.
+  twice what the paper's own FEA (45.5) and lateral-load experiment (64-67 with this model)
+  show (docs/model.md). We ship ``pivots_per_joint: 1`` (one planar CAFP of the two tubes'
+  beams per joint, 54.7 N mm/rad with the Eq. 11 sections at E = 67 GPa), the reading
+  closest to both the FEA and the experiments with the paper's calibrated E, and keep the
+  literal reading selectable.
 * Cable radius: not given in the paper. With the shipped friction 0.08 and E = 67 GPa, the
   radius that reproduces the measured 172 deg at 7 N is 1.33 mm; it is a calibration
   parameter (scan_model calibrate --fit-radius).

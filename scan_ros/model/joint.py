@@ -9,8 +9,7 @@ both beam tips rotate with the link, alpha_1 = alpha_2 = theta).
 
 The paper's Eqs. 5, 6, 8 and 10 are written with beam frames whose signs are inconsistent
 (Eq. 6 as printed returns -F, and Eq. 5's "+m1 - m2" contradicts Eq. 7). This module
-therefore derives the same equations directly from the geometry, which is what the
-corrected forms in shared/notes/models.md reduce to:
+therefore derives the same equations directly from the geometry (docs/model.md):
 
 * geometric constraints (Eqs. 8-10): beam k runs from its base B_k along the unit vector
   e_k; its tip is attached to the link at A_k = C + R(theta) (A_k0 - C0). The tip's

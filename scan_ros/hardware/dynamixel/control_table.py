@@ -1,7 +1,7 @@
 """Control tables of the MX-28(R): one per protocol, the only place addresses are written.
 
-Sources (checked against /work/shared/notes/hardware.md sections 1-2, ROBOTIS e-Manual
-MX-28 and MX-28(2.0) pages and the protocol pages, and the SDK's error-bit constants):
+Sources: the ROBOTIS e-Manual's MX-28 and MX-28(2.0) control tables and its Protocol 1.0
+and 2.0 pages, and the SDK's error-bit constants (docs/devices.md lists the pages):
 
 * Protocol 1.0: the stock "MX-28" firmware, model number 29.
 * Protocol 2.0: the "MX-28(2.0)" firmware (v39+), model number 30.

@@ -3,8 +3,8 @@
 Each parser is fed bytes as they arrive (any chunking: single bytes, half frames, many
 frames at once) and returns what those bytes completed: :class:`Frame` objects and
 :class:`FrameError` objects. It never raises on input and keeps its buffer bounded, so
-garbage, truncated frames and floods cost a counter, not a crash. Formats
-(facts in /work/shared/notes/hardware.md §5):
+garbage, truncated frames and floods cost a counter, not a crash. Formats (the indicator
+families they come from: docs/devices.md):
 
 ``ascii_line``
     One reading per CR/LF-terminated line: optional status words (``ST``/``US``/``OL``,
