@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -74,6 +75,61 @@ def test_stale_tension_holds_a_loaded_cable_but_allows_release(rig_factory):
     rig.constant_tension(1.0)                                        # tension is back
     rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.4])
     assert rig.spin_until(lambda: abs(rig.position(0) - 0.4) < 0.003)
+
+
+def test_stale_tension_a_release_lowers_the_hold_for_good(rig_factory):
+    """Blind: no goal beyond the least-pulled position reached since the tension went stale."""
+    rig = rig_factory(plant=FiniteSpeedPlant(speed_rad_s=SLOW_RAD_S), tension_timeout_s=0.2)
+    rig.constant_tension(2.0)
+    assert rig.spin_until(lambda: rig.joints)
+    rig.torque(True)
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.3])
+    assert rig.spin_until(lambda: abs(rig.position(0) - 0.3) < 0.003)
+    rig.tension = None                                  # the load cell goes quiet
+    rig.wait_status('servo_a', diagnostics.ERROR)
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.0])           # release: obeyed
+    assert rig.spin_until(lambda: abs(rig.position(0)) < 0.003)
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.6])           # pull again: blind
+    rig.spin_for(0.6)
+    assert max(js.position[0] for js in rig.joints[-20:]) < 0.003
+    assert rig.emu.read(1, 'goal_position') == 2048                 # 0 rad
+    # a second release half-way: the hold follows it down, never back up
+    rig.constant_tension(2.0)
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.5])
+    assert rig.spin_until(lambda: abs(rig.position(0) - 0.5) < 0.003)
+    rig.tension = None
+    rig.wait_status('servo_a', diagnostics.ERROR)
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.0])
+    assert rig.spin_until(lambda: rig.position(0) < 0.35)
+    mark = len(rig.joints)
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.45])          # while still releasing
+    rig.spin_for(0.8)
+    after = [js.position[0] for js in rig.joints[mark:]]
+    assert after and all(b <= a + 0.002 for a, b in zip(after, after[1:], strict=False))
+    assert rig.position(0) < 0.003
+    rig.constant_tension(1.0)                                        # tension is back
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.4])
+    assert rig.spin_until(lambda: abs(rig.position(0) - 0.4) < 0.003)
+
+
+@pytest.mark.parametrize('reading', [math.inf, -math.inf, math.nan])
+def test_a_display_overload_backs_off_like_the_ceiling(rig_factory, reading):
+    """tension_node publishes +inf for an OL frame (-inf negative): over the ceiling."""
+    rig = rig_factory(plant=FiniteSpeedPlant(speed_rad_s=SLOW_RAD_S))
+    rig.constant_tension(3.0)
+    assert rig.spin_until(lambda: rig.joints)
+    rig.torque(True)
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [1.0])
+    assert rig.spin_until(lambda: abs(rig.position(0) - 1.0) < 0.003)
+    rig.tension = lambda: {'cable_a': reading, 'cable_b': 3.0}
+    error = rig.wait_status('servo_a', diagnostics.ERROR)
+    assert 'tension over the 10 N limit' in error.message
+    assert rig.spin_until(lambda: abs(rig.position(0)) < 0.005)      # backed off
+    refused = rig.node.loop.command_positions({'servo_a': 0.8})
+    assert refused and 'over the tension limit' in refused[0]
+    rig.constant_tension(1.0)                                        # a finite reading again
+    assert rig.spin_until(lambda: not rig.node.loop.channels[0].tripped)
+    assert rig.node.loop.command_positions({'servo_a': 0.3}) == []
 
 
 def test_a_cable_whose_tension_was_never_measured_is_not_pulled(rig_factory):
