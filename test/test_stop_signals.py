@@ -1,0 +1,181 @@
+"""Every signal that would end a process takes the safe stop (scan_ros/stop_signals.py):
+servo_node on Protocol 1.0 and 2.0, bringup, the experiment's safe stop, the virtual bench.
+The processes run against the Dynamixel emulator in this test process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from scan_ros.hardware.dynamixel.emulator import DynamixelEmulator
+from scan_ros.recording import read_run_info, read_steps
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _wait(predicate, timeout_s: float = 30.0, proc: subprocess.Popen | None = None) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        if proc is not None and proc.poll() is not None:
+            return predicate()
+        time.sleep(0.05)
+    return predicate()
+
+
+def _popen(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, '-m', *args], cwd=ROOT, env=dict(os.environ),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _finish(proc: subprocess.Popen, timeout_s: float = 30.0) -> tuple[int, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    return proc.returncode, out + err
+
+
+def _torque_on(emu: DynamixelEmulator) -> bool:
+    return emu.read(1, 'torque_enable') == 1 and emu.read(2, 'torque_enable') == 1
+
+
+def _torque_off(emu: DynamixelEmulator) -> bool:
+    return emu.read(1, 'torque_enable') == 0 and emu.read(2, 'torque_enable') == 0
+
+
+@pytest.mark.parametrize('protocol, name', [
+    ('1.0', 'SIGHUP'), ('2.0', 'SIGHUP'), ('1.0', 'SIGTERM'), ('2.0', 'SIGQUIT'),
+    ('1.0', 'SIGUSR1')])
+def test_servo_node_turns_torque_off_on_every_stop_signal(tmp_path, protocol, name):
+    link = str(tmp_path / 'usb-FTDI_U2D2')
+    params = tmp_path / 'servo_node.yaml'
+    params.write_text(yaml.safe_dump({'/**/servo_node': {'ros__parameters': {
+        'port': link, 'protocol': float(protocol), 'torque_on_start': True,
+        'rate_hz': 100.0, 'bus_watchdog_s': 1.0}}}))
+    with DynamixelEmulator(protocol, (1, 2), link_path=link, return_delay_s=0.0) as emu:
+        proc = _popen(['scan_ros.nodes.servo_node', '--ros-args', '--params-file', str(params)])
+        try:
+            assert _wait(lambda: _torque_on(emu), proc=proc), _finish(proc)[1]
+            proc.send_signal(getattr(signal, name))
+            code, output = _finish(proc)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert code == 0, output
+        assert _torque_off(emu)
+    assert 'Traceback' not in output
+    if name != 'SIGTERM':
+        assert f'servo_node: {name}: shutting down safely' in output
+
+
+def test_bringup_on_hardware_turns_torque_off_on_sighup(tmp_path):
+    link = str(tmp_path / 'usb-FTDI_U2D2')
+    params = tmp_path / 'rig.yaml'
+    params.write_text(yaml.safe_dump({
+        'bringup': {'ros__parameters': {'rig': 'hardware', 'nodes': ['servo_node']}},
+        '/**/servo_node': {'ros__parameters': {'port': link, 'torque_on_start': True,
+                                               'rate_hz': 100.0}}}))
+    with DynamixelEmulator('1.0', (1, 2), link_path=link, return_delay_s=0.0) as emu:
+        proc = _popen(['scan_ros.nodes.bringup', '--params-file', str(params)])
+        try:
+            assert _wait(lambda: _torque_on(emu), proc=proc), _finish(proc)[1]
+            proc.send_signal(signal.SIGHUP)
+            code, output = _finish(proc)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert code == 0, output
+        assert _torque_off(emu)
+    assert 'bringup: SIGHUP: shutting down safely' in output and 'Traceback' not in output
+
+
+@pytest.mark.slow
+def test_sighup_mid_run_aborts_the_experiment_and_leaves_the_rig_safe(tmp_path):
+    params = yaml.safe_load((ROOT / 'config' / 'sim_rig.yaml').read_text())
+    section = params['/**/experiment_node']['ros__parameters']
+    section.update({'output_dir': str(tmp_path), 'run_name': 'hangup', 'cycles': 1,
+                    'tension_max_n': 2.0, 'tension_step_n': 1.0})
+    path = tmp_path / 'rig.yaml'
+    path.write_text(yaml.safe_dump(params))
+    proc = _popen(['scan_ros.nodes.bringup', '--params-file', str(path), '--autostart'])
+    run_dir = tmp_path / 'hangup'
+    try:
+        assert _wait(lambda: len(read_steps(run_dir)) >= 1, 90.0, proc), _finish(proc)[1]
+        proc.send_signal(signal.SIGHUP)
+        code, output = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert code == 0, output
+    assert 'rig left safe' in output and 'Traceback' not in output
+    assert read_run_info(run_dir)['state'] in ('aborted', 'finished')
+
+
+def test_virtual_bench_stops_cleanly_on_sighup(tmp_path):
+    links = tmp_path / 'dev'
+    proc = _popen(['scan_ros.hardware.sim.virtual_bench', '--link-dir', str(links)])
+    try:
+        line = proc.stdout.readline()
+        assert line, _finish(proc)[1]
+        ports = json.loads(line)['ports']
+        assert os.path.lexists(ports['servo_bus'])
+        proc.send_signal(signal.SIGHUP)
+        code, output = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert code == 0, output
+    assert not os.path.lexists(ports['servo_bus'])       # bench.stop() ran: links removed
+
+
+# -- the mechanism, in this process ---------------------------------------------------------
+
+def test_stop_signals_raise_once_then_let_the_safe_stop_finish():
+    from scan_ros.stop_signals import StopSignals
+    previous = signal.getsignal(signal.SIGUSR2)
+    with StopSignals() as signals:
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGUSR2)
+            time.sleep(1.0)                       # the handler runs in this thread
+        assert signals.received_name == 'SIGUSR2'
+        os.kill(os.getpid(), signal.SIGHUP)       # a second one during the safe stop
+        time.sleep(0.05)
+    assert signal.getsignal(signal.SIGUSR2) == previous
+
+
+def test_a_signal_while_a_node_is_built_acts_once_it_exists():
+    from scan_ros.stop_signals import StopSignals
+    built = []
+    with StopSignals() as signals:
+        with pytest.raises(KeyboardInterrupt):
+            with signals.deferred():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.2)
+                built.append('node')               # construction is not interrupted
+        assert built == ['node']
+
+
+def test_sighup_ignored_at_start_stays_ignored():
+    from scan_ros.stop_signals import StopSignals
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)     # as nohup starts a process
+    try:
+        with StopSignals():
+            assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) != signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGHUP, previous)
