@@ -12,6 +12,7 @@ from scan_ros.control.tension_controller import (
     TensionController,
     TensionControllerConfig,
 )
+from scan_ros.hardware.sim.backends import SimServoBus
 from scan_ros.hardware.sim.config import SimRigConfig
 from scan_ros.hardware.sim.tension_loop import run_tension_steps, staircase
 from scan_ros.hardware.sim.world import ManualClock, SimulatedRig
@@ -100,3 +101,75 @@ def test_bad_config_is_refused():
         TensionController(TensionControllerConfig(max_tension_n=4.0, max_setpoint_n=5.0))
     with pytest.raises(ConfigError, match='min_position_m'):
         TensionController(TensionControllerConfig(min_position_m=0.1, max_position_m=0.0))
+
+
+def test_late_cycles_and_old_readings_overshoot_at_most_the_margin():
+    """Overshoot bounded by design: cycles that stall (0.05 - 0.4 s with no update while the
+    servo runs on to its last goal) and readings that arrive 30 - 150 ms after they were
+    taken. The goal never leads the position the cable had when the newest reading was
+    taken by more than (setpoint + max_overshoot_n - reading) / k (k: the stiffness
+    estimate, at least the stick stiffness), and the true tension never passes a step's
+    setpoint by more than max_overshoot_n (+ noise)."""
+    rig, clock = sim_rig()
+    cfg = TensionControllerConfig()
+    controller = TensionController(cfg)
+    radius = rig.config.spool_radius_m
+    bus = SimServoBus([1], rig=rig)
+    bus.open()
+    bus.set_torque(True)
+    rng = np.random.default_rng(7)
+    pending: list[tuple[float, float, float, float]] = []   # (arrives, taken, value, x)
+    state = {'next_sample': clock(), 'latest': None}
+    peaks: list[float] = []                                  # true tension, every 2.5 ms
+
+    def position() -> float:
+        return bus.read_states()[1].position_rad * radius
+
+    def run_for(span: float) -> None:
+        """Time passes (the servo moves, the display samples); no control cycle."""
+        end = clock() + span
+        while clock() < end - 1e-12:
+            clock.advance(min(0.0025, end - clock()))
+            peaks.append(rig.tension_n('cable_a'))
+            if clock() >= state['next_sample']:
+                state['next_sample'] += 1.0 / rig.config.display_rate_hz
+                pending.append((clock() + rng.uniform(0.03, 0.15), clock(),
+                                rig.measured_tension_n('cable_a'), position()))
+
+    controller.reset(position())
+    stalls, bound_checks = 0, 0
+    overshoots, finals = [], []
+    for setpoint in staircase(3.0, 0.75):
+        start = rig.tension_n('cable_a')
+        direction = 1.0 if setpoint >= start else -1.0
+        peaks.clear()
+        t_end, last = clock() + 1.5, clock()
+        while clock() < t_end:
+            if rng.random() < 0.04:
+                run_for(rng.uniform(0.05, 0.4))              # the PC stalls
+                stalls += 1
+            else:
+                run_for(0.005)
+            for item in [p for p in pending if p[0] <= clock()]:
+                pending.remove(item)
+                if state['latest'] is None or item[1] > state['latest'][1]:
+                    state['latest'] = item
+            if state['latest'] is None:
+                continue
+            _, taken, value, x_taken = state['latest']
+            x = position()
+            stiffness = controller.bound_stiffness_n_per_m
+            goal = controller.update(setpoint, value, x, clock() - last,
+                                     tension_age_s=clock() - taken)
+            last = clock()
+            bus.write_goal_positions({1: goal / radius})
+            if controller.state == 'tracking' and setpoint > value:
+                allowed = x_taken + (setpoint + cfg.max_overshoot_n - value) / stiffness
+                assert goal <= allowed + 1e-9
+                bound_checks += 1
+        overshoots.append(max(0.0, max(direction * (np.asarray(peaks) - setpoint))))
+        finals.append(rig.tension_n('cable_a') - setpoint)
+        assert abs(finals[-1]) < 0.1, (setpoint, finals)           # and it still tracks
+    assert stalls > 20 and bound_checks > 200
+    noise = 4 * rig.config.tension_noise_n
+    assert max(overshoots) <= cfg.max_overshoot_n + noise, overshoots

@@ -19,12 +19,13 @@ than ``max_speed_m_s``.
 
 Overshoot bounded by design. A late cycle (a busy PC) must not let the servo run past the
 setpoint: the goal may lead the position the cable had when the newest reading was taken
-only as far as that reading allows, ``(setpoint + max_overshoot_n - reading) /
-stiffness_max_n_per_m`` (:func:`~.safety_rules.pull_bound_m`; the mirror when releasing).
-The position at the reading's time comes from a short history of measured positions and the
-reading's age, so an old reading allows less. A servo that reaches such a goal has overshot
-by at most ``max_overshoot_n`` (if the cable is no stiffer than ``stiffness_max_n_per_m``),
-however long the next cycle takes.
+only as far as that reading allows, ``(setpoint + max_overshoot_n - reading) / k``
+(:func:`~.safety_rules.pull_bound_m`; the mirror when releasing), with ``k`` the stiffness
+estimate but never less than ``stiffness_initial_n_per_m`` (the cable alone, knots stuck:
+the stiffest the rig can be). The position at the reading's time comes from a short history
+of measured positions and the reading's age, so an old reading allows less. A servo that
+reaches such a goal has overshot by at most ``max_overshoot_n`` (if the cable is no stiffer
+than ``k``), however long the next cycle takes.
 
 Safety contract (the servo node additionally enforces its own rules):
 
@@ -78,11 +79,12 @@ class TensionControllerConfig:
         300.0, 'lowest cable stiffness the estimate may take (sets the top gain) [N/m]',
         low=1.0, high=1e7)
     stiffness_max_n_per_m: float = setting(
-        8000.0, 'highest cable stiffness the estimate may take (sets the lowest gain), and '
-        'the stiffness the overshoot bound assumes [N/m]', low=1.0, high=1e8)
+        8000.0, 'highest cable stiffness the estimate may take (sets the lowest gain) [N/m]',
+        low=1.0, high=1e8)
     max_overshoot_n: float = setting(
         0.05, 'the goal leads the position of the newest reading by at most (setpoint + this '
-        '- reading) / stiffness_max_n_per_m, so a late cycle overshoots by at most this [N]',
+        '- reading) / stiffness, the stiffness being the estimate but at least '
+        'stiffness_initial_n_per_m: a late cycle overshoots by at most this [N]',
         low=0.0, high=5.0)
     stiffness_initial_n_per_m: float = setting(
         3000.0, 'stiffness assumed at the start and after each reversal, when the knots '
@@ -148,6 +150,12 @@ class TensionController:
     def stiffness_n_per_m(self) -> float:
         """The present estimate of the cable's stiffness dT/dx."""
         return self._stiffness
+
+    @property
+    def bound_stiffness_n_per_m(self) -> float:
+        """The stiffness the overshoot bound assumes: the estimate, but never less than the
+        stick stiffness (the cable alone: nothing on the rig is stiffer)."""
+        return max(self._stiffness, self.config.stiffness_initial_n_per_m)
 
     def reset(self, position_m: float) -> None:
         """Start from the measured displacement (after enabling, a stop or a fault)."""
@@ -217,7 +225,7 @@ class TensionController:
         goal = max(position_m - cfg.max_lead_m, min(position_m + cfg.max_lead_m, goal))
         # where the cable was when the reading was taken (an old reading allows less)
         lowest, highest = position_span_since(self._history, self._t - max(0.0, tension_age_s))
-        stiff, margin = cfg.stiffness_max_n_per_m, cfg.max_overshoot_n
+        stiff, margin = self.bound_stiffness_n_per_m, cfg.max_overshoot_n
         if error > 0:
             goal = min(goal, self._reading_position + cfg.max_blind_travel_m)
             goal = max(goal, min(self._goal, position_m))  # no release while too low
