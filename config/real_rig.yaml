@@ -110,4 +110,10 @@ bringup:
     loaded_tension_n: 0.2
     require_tension: true
     torque_on_start: false
+    # what the servos enforce by themselves (docs/interfaces.md "servo_node"): their own
+    # speed limit, and on protocol 2.0 the bus watchdog that stops them when this PC goes
+    # silent (killed process, USB cable pulled); protocol 1.0 has no watchdog
+    speed_limit_rad_s: 1.5
+    bus_watchdog_s: 0.1
+    late_cycle_factor: 2.0
 # --- end of servo_node ---

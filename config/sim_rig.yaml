@@ -117,4 +117,7 @@ bringup:
     tension_timeout_s: 0.25
     require_tension: true
     torque_on_start: false
+    speed_limit_rad_s: 1.5      # the servos' own limit (the simulated servos keep it too)
+    bus_watchdog_s: 0.1         # protocol 2.0 only (the virtual bench's emulator has it)
+    late_cycle_factor: 2.0
 # --- end of servo_node ---

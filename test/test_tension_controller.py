@@ -108,8 +108,8 @@ def test_late_cycles_and_old_readings_overshoot_at_most_the_margin():
     servo runs on to its last goal) and readings that arrive 30 - 150 ms after they were
     taken. The goal never leads the position the cable had when the newest reading was
     taken by more than (setpoint + max_overshoot_n - reading) / k (k: the stiffness
-    estimate, at least the stick stiffness), and the true tension never passes a step's
-    setpoint by more than max_overshoot_n (+ noise)."""
+    estimate, at least the stick stiffness; past that it only holds), and the true tension
+    never passes a step's setpoint by more than max_overshoot_n (+ noise)."""
     rig, clock = sim_rig()
     cfg = TensionControllerConfig()
     controller = TensionController(cfg)
@@ -159,13 +159,14 @@ def test_late_cycles_and_old_readings_overshoot_at_most_the_margin():
             _, taken, value, x_taken = state['latest']
             x = position()
             stiffness = controller.bound_stiffness_n_per_m
+            held = min(controller.goal_m, x)              # past the bound it may only hold
             goal = controller.update(setpoint, value, x, clock() - last,
                                      tension_age_s=clock() - taken)
             last = clock()
             bus.write_goal_positions({1: goal / radius})
             if controller.state == 'tracking' and setpoint > value:
                 allowed = x_taken + (setpoint + cfg.max_overshoot_n - value) / stiffness
-                assert goal <= allowed + 1e-9
+                assert goal <= max(allowed, held) + 1e-9
                 bound_checks += 1
         overshoots.append(max(0.0, max(direction * (np.asarray(peaks) - setpoint))))
         finals.append(rig.tension_n('cable_a') - setpoint)

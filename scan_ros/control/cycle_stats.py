@@ -9,6 +9,7 @@ wide (for a whole run: the bench), so a node that runs for days keeps a fixed me
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
 from dataclasses import dataclass
 
@@ -42,6 +43,7 @@ class CycleStats:
         self._recent: deque[float] = deque(maxlen=window)
         self._recent_late: deque[bool] = deque(maxlen=window)
         self._bins = [0] * _BINS
+        self._lock = threading.Lock()     # added on the bus thread, read for diagnostics
         self.cycles = 0
         self.late = 0
         self.max_s = 0.0
@@ -49,37 +51,43 @@ class CycleStats:
     def add(self, period_s: float) -> bool:
         """Count one cycle period; returns whether the cycle was late."""
         late = is_late(period_s, self.nominal_s, self.late_factor)
-        self._recent.append(period_s)
-        self._recent_late.append(late)
-        self._bins[_bin(period_s)] += 1
-        self.cycles += 1
-        self.late += late
-        self.max_s = max(self.max_s, period_s)
+        with self._lock:
+            self._recent.append(period_s)
+            self._recent_late.append(late)
+            self._bins[_bin(period_s)] += 1
+            self.cycles += 1
+            self.late += late
+            self.max_s = max(self.max_s, period_s)
         return late
 
     def recent(self) -> CycleSummary:
         """The last ``window`` cycles, exactly."""
-        values = sorted(self._recent)
+        with self._lock:
+            values, late = sorted(self._recent), sum(self._recent_late)
         if not values:
             return CycleSummary(0, math.nan, math.nan, math.nan, 0)
         return CycleSummary(len(values), _percentile(values, 50), _percentile(values, 99),
-                            values[-1], sum(self._recent_late))
+                            values[-1], late)
 
     def total(self) -> CycleSummary:
         """Every cycle since the start (percentiles to within 2 %, the maximum exact)."""
-        if not self.cycles:
+        with self._lock:
+            bins, cycles, late, longest = list(self._bins), self.cycles, self.late, self.max_s
+        if not cycles:
             return CycleSummary(0, math.nan, math.nan, math.nan, 0)
-        return CycleSummary(self.cycles, min(self._bin_percentile(50), self.max_s),
-                            min(self._bin_percentile(99), self.max_s), self.max_s, self.late)
+        return CycleSummary(cycles, min(_bin_percentile(bins, cycles, 50, longest), longest),
+                            min(_bin_percentile(bins, cycles, 99, longest), longest),
+                            longest, late)
 
-    def _bin_percentile(self, q: float) -> float:
-        rank = q / 100.0 * self.cycles
-        seen = 0
-        for i, n in enumerate(self._bins):
-            seen += n
-            if n and seen >= rank:
-                return _BIN_MIN_S * _BIN_RATIO ** (i - 0.5) if i else _BIN_MIN_S
-        return self.max_s
+
+def _bin_percentile(bins: list[int], cycles: int, q: float, longest: float) -> float:
+    rank = q / 100.0 * cycles
+    seen = 0
+    for i, n in enumerate(bins):
+        seen += n
+        if n and seen >= rank:
+            return _BIN_MIN_S * _BIN_RATIO ** (i - 0.5) if i else _BIN_MIN_S
+    return longest
 
 
 def _bin(period_s: float) -> int:

@@ -56,6 +56,7 @@ FAULT_WORDS = frozenset(
 
 HOLD, POSITION, TENSION, RELEASE = 'hold', 'position', 'tension', 'release'
 WATCHDOG_MIN_CYCLES = 4     # the bus watchdog must outlast this many cycle periods
+WATCHDOG_LOG_PERIOD_S = 10.0  # a busy PC may trip it often: one log line per this at most
 LATE_WARN_FRACTION = 0.01   # the bus status is WARN while more recent cycles than this are late
 OK, WARN, ERROR = 'OK', 'WARN', 'ERROR'
 
@@ -224,6 +225,7 @@ class ServoLoop:
         self._cycled_at: float | None = None    # start of the last connected cycle
         self.cycle_stats = CycleStats(1.0 / config.rate_hz, config.late_cycle_factor)
         self.watchdog_trips = 0
+        self._watchdog_said_at = -math.inf
         self.running = False      # set by whoever calls cycle() repeatedly
 
     # -- inputs (any thread) -------------------------------------------------------------------
@@ -446,9 +448,11 @@ class ServoLoop:
         if st.watchdog_tripped:
             self.watchdog_trips += 1
             ch.controller_fresh = False     # it stood still: restart from where it is
-            self.log.error('%s (id %d): its bus watchdog stopped it (no packet in time: the PC '
-                           'stalled); re-armed, holding where it stopped (%d so far)',
-                           ch.name, ch.servo_id, self.watchdog_trips)
+            if now - self._watchdog_said_at >= WATCHDOG_LOG_PERIOD_S:
+                self._watchdog_said_at = now
+                self.log.warning('%s (id %d): its bus watchdog stopped it (no packet in time: '
+                                 'this PC stalled); re-armed, going on from where it stopped '
+                                 '(%d times so far)', ch.name, ch.servo_id, self.watchdog_trips)
         faults = [w for w in st.errors if w in FAULT_WORDS]
         if faults and not ch.fault:
             ch.fault = faults
@@ -674,14 +678,16 @@ class ServoLoop:
                                      'cycles': self.cycles, 'comm_errors': self.comm_errors,
                                      'reconnects': self.reconnects,
                                      'connect_attempts': self.connect_attempts}
-        cfg, recent = self.config, self.cycle_stats.recent()
+        cfg, recent, total = self.config, self.cycle_stats.recent(), self.cycle_stats.total()
         values.update(cycle_p50_ms=f'{recent.p50_s * 1e3:.2f}',
                       cycle_p99_ms=f'{recent.p99_s * 1e3:.2f}',
                       cycle_max_ms=f'{recent.max_s * 1e3:.2f}',
                       cycle_window=recent.cycles, late_cycles_recent=recent.late,
                       late_cycles=self.cycle_stats.late,
                       late_cycle_ms=f'{cfg.late_cycle_factor * 1e3 / cfg.rate_hz:.1f}',
-                      cycle_max_total_ms=f'{self.cycle_stats.max_s * 1e3:.2f}',
+                      cycle_p50_total_ms=f'{total.p50_s * 1e3:.2f}',
+                      cycle_p99_total_ms=f'{total.p99_s * 1e3:.2f}',
+                      cycle_max_total_ms=f'{total.max_s * 1e3:.2f}', cycles_total=total.cycles,
                       speed_limit_rad_s=f'{cfg.speed_limit_rad_s:g}',
                       watchdog_trips=self.watchdog_trips)
         watchdog = getattr(self.bus, 'watchdog_description', None)

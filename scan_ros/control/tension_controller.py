@@ -25,7 +25,8 @@ estimate but never less than ``stiffness_initial_n_per_m`` (the cable alone, kno
 the stiffest the rig can be). The position at the reading's time comes from a short history
 of measured positions and the reading's age, so an old reading allows less. A servo that
 reaches such a goal has overshot by at most ``max_overshoot_n`` (if the cable is no stiffer
-than ``k``), however long the next cycle takes.
+than ``k``), however long the next cycle takes. A servo already past the bound holds (the
+goal neither goes on nor turns back).
 
 Safety contract (the servo node additionally enforces its own rules):
 
@@ -226,13 +227,18 @@ class TensionController:
         # where the cable was when the reading was taken (an old reading allows less)
         lowest, highest = position_span_since(self._history, self._t - max(0.0, tension_age_s))
         stiff, margin = self.bound_stiffness_n_per_m, cfg.max_overshoot_n
+        # Past the bound (a reading showed more than the assumed stiffness) the goal holds:
+        # it neither goes on nor turns back, which would make the cable oscillate.
         if error > 0:
             goal = min(goal, self._reading_position + cfg.max_blind_travel_m)
-            goal = max(goal, min(self._goal, position_m))  # no release while too low
-            goal = min(goal, pull_bound_m(lowest, tension_n, setpoint, stiff, margin))
+            floor = min(self._goal, position_m)            # no release while too low
+            goal = max(goal, floor)
+            goal = min(goal, max(pull_bound_m(lowest, tension_n, setpoint, stiff, margin),
+                                 floor))
         else:
             goal = min(goal, position_m)                   # no pull while too high
-            goal = max(goal, release_bound_m(highest, tension_n, setpoint, stiff, margin))
+            goal = max(goal, min(release_bound_m(highest, tension_n, setpoint, stiff,
+                                                 margin), position_m))
         self._goal = self._clamp(goal)
         return self._goal
 
