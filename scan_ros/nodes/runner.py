@@ -16,7 +16,12 @@ from collections.abc import Callable
 
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (
+    Executor,
+    ExternalShutdownException,
+    ShutdownException,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -40,10 +45,14 @@ def one_line(exc: BaseException) -> str:
 
 
 def spin(executor: Executor) -> None:
-    """Spin until the context shuts down, returning to Python every SIGNAL_POLL_S so a
-    signal's handler (KeyboardInterrupt) runs at once. Raises what the executor raises."""
-    while executor.context.ok():
-        executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+    """Spin until the context or the executor shuts down, like ``executor.spin()`` but
+    returning to Python every SIGNAL_POLL_S so a signal's handler (KeyboardInterrupt) runs
+    at once. Raises what the callbacks raise."""
+    try:
+        while executor.context.ok():
+            executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+    except ShutdownException:
+        pass
 
 
 def report_signal(program: str, signals: StopSignals) -> None:
