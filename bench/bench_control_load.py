@@ -75,11 +75,13 @@ def recorded_figures(run_dir: Path, namespace: str = 'scan') -> dict[str, float]
         raise RuntimeError(f'{run_dir}: no servo_node diagnostics in the recording')
     trips = sum(int(v.get('tension_limit_trips', 0)) for v in servos.values())
     peak_seen = max([0.0, *(float(v.get('tension_peak_n', 0.0)) for v in servos.values())])
+    def figure(key: str) -> float:      # nan where servo_node does not report it
+        return float(bus.get(key, 'nan'))
     return {'tension_max_n': max(peak, peak_seen), 'tension_limit_trips': float(trips),
-            'servo_cycle_p50_ms': float(bus['cycle_p50_total_ms']),
-            'servo_cycle_p99_ms': float(bus['cycle_p99_total_ms']),
-            'servo_cycle_max_ms': float(bus['cycle_max_total_ms']),
-            'servo_late_cycles': float(bus['late_cycles'])}
+            'servo_cycle_p50_ms': figure('cycle_p50_total_ms'),
+            'servo_cycle_p99_ms': figure('cycle_p99_total_ms'),
+            'servo_cycle_max_ms': figure('cycle_max_total_ms'),
+            'servo_late_cycles': figure('late_cycles')}
 
 
 def one_run(label: str, workers: int) -> dict[str, float]:

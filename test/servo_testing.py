@@ -7,11 +7,16 @@ another helper) with the same interface; it exists only in the tests.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from dynamixel_sdk import port_handler
 from rclpy.executors import SingleThreadedExecutor
@@ -26,6 +31,7 @@ from scan_ros.hardware.finite_speed_plant import FiniteSpeedPlant
 from scan_ros.hardware.interfaces import PortLostError, ServoBus, ServoState
 from scan_ros.nodes.servo_node import ServoNode
 
+ROOT = Path(__file__).resolve().parent.parent
 SLOW_RAD_S = 1.0     # plant speed for tests that act mid-motion
 PATIENT_LATENCY_MS = 50
 
@@ -36,6 +42,16 @@ def patient_sdk(monkeypatch):
     machine is shared: the emulator's thread can be off the CPU that long, which would fail
     a test for a reason it does not test. Modules that import this wait ~100 ms instead."""
     monkeypatch.setattr(port_handler, 'LATENCY_TIMER', PATIENT_LATENCY_MS)
+
+
+def start_servo_node(params: dict, tmp_path: Path) -> subprocess.Popen:
+    """servo_node as its own process (python -m ... --ros-args --params-file)."""
+    path = tmp_path / 'servo_node.yaml'
+    path.write_text(yaml.safe_dump({'/**/servo_node': {'ros__parameters': params}}))
+    return subprocess.Popen(
+        [sys.executable, '-m', 'scan_ros.nodes.servo_node', '--ros-args', '--params-file',
+         str(path)], cwd=ROOT, env=dict(os.environ), stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
 
 
 class ProportionalController:

@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import rclpy
-import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
+from servo_testing import start_servo_node
 
 from scan_ros import names
 from scan_ros.config import load_section
@@ -22,15 +19,7 @@ from scan_ros.control.servo_loop import ServoNodeConfig
 from scan_ros.hardware.dynamixel.emulator import DynamixelEmulator
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _start(params: dict, tmp_path: Path) -> subprocess.Popen:
-    path = tmp_path / 'servo_node.yaml'
-    path.write_text(yaml.safe_dump({'/**/servo_node': {'ros__parameters': params}}))
-    return subprocess.Popen(
-        [sys.executable, '-m', 'scan_ros.nodes.servo_node', '--ros-args', '--params-file',
-         str(path)], cwd=ROOT, env=dict(os.environ), stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True)
+_start = start_servo_node
 
 
 def test_joint_states_arrive_and_sigint_turns_torque_off(ros_context, spin, tmp_path):

@@ -56,13 +56,19 @@ def test_tension_ceiling_backs_off_to_the_safe_position(rig_factory):
     assert rig.spin_until(lambda: abs(rig.position(0) - 0.3) < 0.003)
 
 
-def test_stale_tension_holds_a_loaded_cable_but_allows_release(rig_factory):
-    rig = rig_factory(plant=FiniteSpeedPlant(speed_rad_s=SLOW_RAD_S), tension_timeout_s=0.2)
-    rig.constant_tension(2.0)
+def _pulled(rig_factory, rad: float, tension_n: float, **params):
+    """A rig with servo_a pulled to ``rad`` under ``tension_n`` on a slow plant."""
+    rig = rig_factory(plant=FiniteSpeedPlant(speed_rad_s=SLOW_RAD_S), **params)
+    rig.constant_tension(tension_n)
     assert rig.spin_until(lambda: rig.joints)
     rig.torque(True)
-    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.3])
-    assert rig.spin_until(lambda: abs(rig.position(0) - 0.3) < 0.003)
+    rig.publish(names.SERVO_COMMAND, ['servo_a'], [rad])
+    assert rig.spin_until(lambda: abs(rig.position(0) - rad) < 0.003)
+    return rig
+
+
+def test_stale_tension_holds_a_loaded_cable_but_allows_release(rig_factory):
+    rig = _pulled(rig_factory, 0.3, 2.0, tension_timeout_s=0.2)
     rig.tension = None                                  # the load cell goes quiet
     error = rig.wait_status('servo_a', diagnostics.ERROR)
     assert 'no fresh tension on a loaded cable: holding' in error.message
@@ -79,12 +85,7 @@ def test_stale_tension_holds_a_loaded_cable_but_allows_release(rig_factory):
 
 def test_stale_tension_a_release_lowers_the_hold_for_good(rig_factory):
     """Blind: no goal beyond the least-pulled position reached since the tension went stale."""
-    rig = rig_factory(plant=FiniteSpeedPlant(speed_rad_s=SLOW_RAD_S), tension_timeout_s=0.2)
-    rig.constant_tension(2.0)
-    assert rig.spin_until(lambda: rig.joints)
-    rig.torque(True)
-    rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.3])
-    assert rig.spin_until(lambda: abs(rig.position(0) - 0.3) < 0.003)
+    rig = _pulled(rig_factory, 0.3, 2.0, tension_timeout_s=0.2)
     rig.tension = None                                  # the load cell goes quiet
     rig.wait_status('servo_a', diagnostics.ERROR)
     rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.0])           # release: obeyed
@@ -115,12 +116,7 @@ def test_stale_tension_a_release_lowers_the_hold_for_good(rig_factory):
 @pytest.mark.parametrize('reading', [math.inf, -math.inf, math.nan])
 def test_a_display_overload_backs_off_like_the_ceiling(rig_factory, reading):
     """tension_node publishes +inf for an OL frame (-inf negative): over the ceiling."""
-    rig = rig_factory(plant=FiniteSpeedPlant(speed_rad_s=SLOW_RAD_S))
-    rig.constant_tension(3.0)
-    assert rig.spin_until(lambda: rig.joints)
-    rig.torque(True)
-    rig.publish(names.SERVO_COMMAND, ['servo_a'], [1.0])
-    assert rig.spin_until(lambda: abs(rig.position(0) - 1.0) < 0.003)
+    rig = _pulled(rig_factory, 1.0, 3.0)
     rig.tension = lambda: {'cable_a': reading, 'cable_b': 3.0}
     error = rig.wait_status('servo_a', diagnostics.ERROR)
     assert 'tension over the 10 N limit' in error.message

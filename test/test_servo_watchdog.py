@@ -9,19 +9,16 @@ from __future__ import annotations
 import math
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import rclpy
-import yaml
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler, port_handler
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from servo_testing import patient_sdk  # noqa: F401 - autouse fixture
+from servo_testing import patient_sdk, start_servo_node  # noqa: F401 - autouse fixture
 
 from scan_ros import names
 from scan_ros.hardware.dynamixel import control_table as ct
@@ -264,22 +261,13 @@ def test_servo_node_rides_out_a_stall_longer_than_the_watchdog(rig_factory):
     assert rig.spin_until(lambda: abs(rig.position(0) - 0.4) < 0.003, 10.0)
 
 
-def _start_node(params: dict, tmp_path: Path) -> subprocess.Popen:
-    path = tmp_path / 'servo_node.yaml'
-    path.write_text(yaml.safe_dump({'/**/servo_node': {'ros__parameters': params}}))
-    return subprocess.Popen(
-        [sys.executable, '-m', 'scan_ros.nodes.servo_node', '--ros-args', '--params-file',
-         str(path)], cwd=ROOT, env=dict(os.environ), stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True)
-
-
 def test_a_killed_servo_node_leaves_p2_servos_stopped_by_their_watchdog(ros_context, spin,
                                                                         tmp_path):
     link = str(tmp_path / 'usb-FTDI_U2D2')
     plant = FiniteSpeedPlant(speed_rad_s=0.4)
     with DynamixelEmulator('2.0', (1, 2), plant=plant, link_path=link,
                            return_delay_s=0.0) as emu:
-        proc = _start_node({'port': link, 'protocol': 2.0, 'torque_on_start': True,
+        proc = start_servo_node({'port': link, 'protocol': 2.0, 'torque_on_start': True,
                             'require_tension': False, 'rate_hz': 100.0,
                             'bus_watchdog_s': 0.1}, tmp_path)
         try:

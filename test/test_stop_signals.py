@@ -46,6 +46,19 @@ def _finish(proc: subprocess.Popen, timeout_s: float = 30.0) -> tuple[int, str]:
     return proc.returncode, out + err
 
 
+def _signal_when(proc: subprocess.Popen, ready, signum: int,
+                 timeout_s: float = 30.0) -> tuple[int, str]:
+    """Send ``signum`` once ``ready()``; returns (exit code, stdout + stderr)."""
+    try:
+        assert _wait(ready, timeout_s, proc), _finish(proc)[1]
+        proc.send_signal(signum)
+        return _finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def _torque_on(emu: DynamixelEmulator) -> bool:
     return emu.read(1, 'torque_enable') == 1 and emu.read(2, 'torque_enable') == 1
 
@@ -65,14 +78,7 @@ def test_servo_node_turns_torque_off_on_every_stop_signal(tmp_path, protocol, na
         'rate_hz': 100.0, 'bus_watchdog_s': 1.0}}}))
     with DynamixelEmulator(protocol, (1, 2), link_path=link, return_delay_s=0.0) as emu:
         proc = _popen(['scan_ros.nodes.servo_node', '--ros-args', '--params-file', str(params)])
-        try:
-            assert _wait(lambda: _torque_on(emu), proc=proc), _finish(proc)[1]
-            proc.send_signal(getattr(signal, name))
-            code, output = _finish(proc)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        code, output = _signal_when(proc, lambda: _torque_on(emu), getattr(signal, name))
         assert code == 0, output
         assert _torque_off(emu)
     assert 'Traceback' not in output
@@ -89,14 +95,7 @@ def test_bringup_on_hardware_turns_torque_off_on_sighup(tmp_path):
                                                'rate_hz': 100.0}}}))
     with DynamixelEmulator('1.0', (1, 2), link_path=link, return_delay_s=0.0) as emu:
         proc = _popen(['scan_ros.nodes.bringup', '--params-file', str(params)])
-        try:
-            assert _wait(lambda: _torque_on(emu), proc=proc), _finish(proc)[1]
-            proc.send_signal(signal.SIGHUP)
-            code, output = _finish(proc)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        code, output = _signal_when(proc, lambda: _torque_on(emu), signal.SIGHUP)
         assert code == 0, output
         assert _torque_off(emu)
     assert 'bringup: SIGHUP: shutting down safely' in output and 'Traceback' not in output
@@ -112,14 +111,8 @@ def test_sighup_mid_run_aborts_the_experiment_and_leaves_the_rig_safe(tmp_path):
     path.write_text(yaml.safe_dump(params))
     proc = _popen(['scan_ros.nodes.bringup', '--params-file', str(path), '--autostart'])
     run_dir = tmp_path / 'hangup'
-    try:
-        assert _wait(lambda: len(read_steps(run_dir)) >= 1, 90.0, proc), _finish(proc)[1]
-        proc.send_signal(signal.SIGHUP)
-        code, output = _finish(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    code, output = _signal_when(proc, lambda: len(read_steps(run_dir)) >= 1, signal.SIGHUP,
+                                90.0)
     assert code == 0, output
     assert 'rig left safe' in output and 'Traceback' not in output
     assert read_run_info(run_dir)['state'] in ('aborted', 'finished')
