@@ -20,13 +20,15 @@ than ``max_speed_m_s``.
 Overshoot bounded by design. A late cycle (a busy PC) must not let the servo run past the
 setpoint: the goal may lead the position the cable had when the newest reading was taken
 only as far as that reading allows, ``(setpoint + max_overshoot_n - reading) / k``
-(:func:`~.safety_rules.pull_bound_m`; the mirror when releasing), with ``k`` the stiffness
-estimate but never less than ``stiffness_initial_n_per_m`` (the cable alone, knots stuck:
-the stiffest the rig can be). The position at the reading's time comes from a short history
-of measured positions and the reading's age, so an old reading allows less. A servo that
-reaches such a goal has overshot by at most ``max_overshoot_n`` (if the cable is no stiffer
-than ``k``), however long the next cycle takes. A servo already past the bound holds (the
-goal neither goes on nor turns back).
+(:func:`~.safety_rules.pull_bound_m`), with ``k`` the stiffness estimate but never less
+than ``stiffness_initial_n_per_m`` (the cable alone, knots stuck: the stiffest the rig can
+be). Releasing mirrors it with the estimate itself (an undershoot costs accuracy, not
+safety) and not at all toward a zero setpoint (a cable cannot go below 0 N). The position
+at the reading's time comes from a short history of measured positions and the reading's
+age, so an old reading allows less. A servo that reaches such a goal has overshot by at
+most ``max_overshoot_n`` (if the cable is no stiffer than ``k``), however long the next
+cycle takes. A servo already past the bound holds (the goal neither goes on nor turns
+back).
 
 Safety contract (the servo node additionally enforces its own rules):
 
@@ -237,8 +239,9 @@ class TensionController:
                                  floor))
         else:
             goal = min(goal, position_m)                   # no pull while too high
-            goal = max(goal, min(release_bound_m(highest, tension_n, setpoint, stiff,
-                                                 margin), position_m))
+            if setpoint > 0.0:         # (nothing to undershoot at 0: a cable is never below)
+                floor = release_bound_m(highest, tension_n, setpoint, self._stiffness, margin)
+                goal = max(goal, min(floor, position_m))
         self._goal = self._clamp(goal)
         return self._goal
 

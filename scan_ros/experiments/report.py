@@ -98,7 +98,9 @@ def load_rows(run_dirs: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str
     return rows, infos
 
 
-STUCK_TIP_M = 1e-4        # tip motion below this ...
+# tip motion below this ... (the first step after a reversal, knots stuck, still moves the
+# tip about 0.1 mm; a sliding step of STUCK_TENSION_N moves it 1.5 mm or more)
+STUCK_TIP_M = 5e-4
 STUCK_TENSION_N = 0.2     # ... while the tension changed by at least this: knots stuck
 
 
