@@ -22,8 +22,8 @@ setpoint: the goal may lead the position the cable had when the newest reading w
 only as far as that reading allows, ``(setpoint + max_overshoot_n - reading) / k``
 (:func:`~.safety_rules.pull_bound_m`), with ``k`` the stiffness estimate but never less
 than ``stiffness_initial_n_per_m`` (the cable alone, knots stuck: the stiffest the rig can
-be). Releasing mirrors it with the estimate itself (an undershoot costs accuracy, not
-safety) and not at all toward a zero setpoint (a cable cannot go below 0 N). The position
+be). Releasing mirrors it (so unloading steps do not undershoot either), except toward a
+zero setpoint (a cable cannot go below 0 N). The position
 at the reading's time comes from a short history of measured positions and the reading's
 age, so an old reading allows less. A servo that reaches such a goal has overshot by at
 most ``max_overshoot_n`` (if the cable is no stiffer than ``k``), however long the next
@@ -240,7 +240,7 @@ class TensionController:
         else:
             goal = min(goal, position_m)                   # no pull while too high
             if setpoint > 0.0:         # (nothing to undershoot at 0: a cable is never below)
-                floor = release_bound_m(highest, tension_n, setpoint, self._stiffness, margin)
+                floor = release_bound_m(highest, tension_n, setpoint, stiff, margin)
                 goal = max(goal, min(floor, position_m))
         self._goal = self._clamp(goal)
         return self._goal
