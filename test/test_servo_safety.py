@@ -268,3 +268,17 @@ def test_torque_off_when_the_bus_thread_crashes(tmp_path, capsys):
     err = capsys.readouterr().err
     assert 'servo loop crashed: ZeroDivisionError: bug in the cycle' in err
     assert 'Traceback' not in err
+
+
+def test_a_second_safe_stop_after_a_crash_reports_nothing():
+    """The bus thread's crash path turns torque off; the node's shutdown then calls
+    safe_stop again: no second, false 'torque off failed/not possible' line."""
+    from servo_testing import PlantBus
+
+    from scan_ros.control.servo_loop import ServoLoop, ServoNodeConfig
+    bus = PlantBus()
+    cfg = ServoNodeConfig(backend='sim', require_tension=False, torque_on_start=True)
+    loop = ServoLoop(bus, cfg, ['servo_a', 'servo_b'], ['cable_a', 'cable_b'])
+    assert loop.connect() and bus.torque == {1: True, 2: True}
+    assert loop.safe_stop() is None and bus.torque == {1: False, 2: False}
+    assert loop.safe_stop() is None

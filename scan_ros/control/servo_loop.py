@@ -226,6 +226,7 @@ class ServoLoop:
         self.cycle_stats = CycleStats(1.0 / config.rate_hz, config.late_cycle_factor)
         self.watchdog_trips = 0
         self._watchdog_said_at = -math.inf
+        self._torque_off_done = False           # safe_stop() succeeded
         self.running = False      # set by whoever calls cycle() repeatedly
 
     # -- inputs (any thread) -------------------------------------------------------------------
@@ -367,11 +368,17 @@ class ServoLoop:
         return self._sample(states)
 
     def safe_stop(self) -> str | None:
-        """Torque off on every servo, straight on the bus; close it. Returns a problem."""
+        """Torque off on every servo, straight on the bus; close it. Returns a problem.
+
+        Once torque went off, a second call (the node's shutdown after a crash already
+        stopped the bus) does nothing and reports nothing."""
+        if self._torque_off_done:
+            return None
         problem = None
         try:
             if getattr(self.bus, 'is_open', True):
                 self.bus.set_torque(False)
+                self._torque_off_done = True
             elif self.ever_connected:
                 problem = 'torque off not possible: the bus is disconnected'
         except DeviceError as exc:
