@@ -90,6 +90,7 @@ class TensionStats:
     checksum_failures: int = 0
     timeouts: int = 0
     reconnects: int = 0
+    rejected: int = 0   # frames that parsed but were not published (wrong layout, a jump)
 
 
 class TensionSensor(abc.ABC):

@@ -63,6 +63,7 @@ class TensionNode(Node):
         self._last_report = time.monotonic()
         self._backend_error = ''
         self._backend_errors = 0
+        self._problems: dict[str, str] = {}     # channel -> kind of the problem last logged
 
         self._pub = self.create_publisher(JointState, names.TENSION, qos_profile_sensor_data)
         self.create_service(Trigger, names.TENSION_TARE, self._on_tare)
@@ -190,6 +191,7 @@ class TensionNode(Node):
                 values['stable'] = last.stable
             info = per_channel(name) if per_channel is not None else {}
             values.update(info)
+            self._log_problem(name, info)
             level, message = self._channel_level(info, last, now - last_mono, rate)
             statuses.append(status(self._diag.name(name), level, message,
                                    str(info.get('port', name)), values))
@@ -204,10 +206,24 @@ class TensionNode(Node):
                                backend_values))
         self._diag.publish(statuses)
 
+    def _log_problem(self, channel: str, info: dict) -> None:
+        """One console line when a channel's likely problem starts, changes or ends."""
+        kind = str(info.get('problem_kind') or '')
+        before = self._problems.get(channel, '')
+        if kind == before:
+            return
+        self._problems[channel] = kind
+        if kind:
+            self.get_logger().error(f'{channel}: {info.get("problem")}')
+        elif before:
+            self.get_logger().info(f'{channel}: readings arrive again')
+
     def _channel_level(self, info: dict, last: TensionReading | None, age_s: float,
                        rate: float) -> tuple[bytes, str]:
         if info.get('port_state') == 'lost':
             return diagnostics.ERROR, str(info.get('last_error') or 'port lost')
+        if info.get('problem'):
+            return diagnostics.ERROR, str(info['problem'])
         if last is None:
             return diagnostics.WARN, 'no reading yet'
         if age_s > self.cfg.stale_after_s:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 from scan_ros import names
 from scan_ros.config import ConfigError, setting
+from scan_ros.hardware.loadcell.gate import CONFIRM_MODES
 from scan_ros.hardware.loadcell.parsers import (
     CHECKSUMS,
     CONTINUOUS_FORMATS,
@@ -66,6 +68,20 @@ class SerialTensionConfig:
                              low=0.1, high=500.0)
     response_timeout_s: float = setting(0.1, 'modbus_rtu: wait this long for a reply',
                                         low=0.002, high=5.0)
+    template_frames: int = setting(
+        3, 'frames in a row with one layout (length, fields, decimals, sign, unit) before '
+        'that layout is trusted; frames in any other layout are rejected', low=2, high=50,
+        read_only=True)
+    max_rate_n_s: float = setting(
+        200.0, 'fastest a cable tension can change [N/s]: servo speed x spool radius x '
+        'cable stiffness (5.8 rad/s x 0.01 m x 3000 N/m = 174 on the SCAN bench); a '
+        'reading further from the last one than this allows waits for a second frame',
+        low=0.1, high=1e6, read_only=True)
+    confirm: str = setting(
+        'jumps', 'jumps: only readings beyond max_rate_n_s wait for a confirming frame; '
+        'changes: every new value waits for a second frame with the same value (catches '
+        'flipped bits without a checksum; the display must send each value twice)',
+        choices=CONFIRM_MODES, read_only=True)
     frame_timeout_s: float = setting(
         1.0, 'no frame on a channel for this long counts a timeout', low=0.01, high=60.0)
     reconnect_min_s: float = setting(0.5, 'first retry after a port is lost',
@@ -92,6 +108,8 @@ class SerialTensionConfig:
                               f'({n} channels, {len(self.ports)} ports)')
         if not all(self.ports):
             raise ConfigError('ports: empty port name')
+        if not self.modbus:
+            self._check_one_display_per_port()
         for key in ('scale', 'offset_n') + (('modbus_slave_ids', 'modbus_registers')
                                             if self.modbus else ()):
             if len(getattr(self, key)) != n:
@@ -107,6 +125,19 @@ class SerialTensionConfig:
                 seen.add(key)
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ConfigError('reconnect_max_s is below reconnect_min_s')
+
+    def _check_one_display_per_port(self) -> None:
+        """A streaming display has a port of its own: the same device twice never reads."""
+        seen: dict[str, int] = {}
+        for i, port in enumerate(self.ports):
+            device = os.path.realpath(port)
+            if device in seen:
+                j = seen[device]
+                same = port if port == self.ports[j] else f'{self.ports[j]} and {port} ({device})'
+                raise ConfigError(f'ports: {same} is given for both {self.channels[j]} and '
+                                  f'{self.channels[i]}; each display needs its own port '
+                                  f'(only modbus_rtu slaves share one bus)')
+            seen[device] = i
 
     def port_of(self, index: int) -> str:
         """The port channel ``index`` is on."""

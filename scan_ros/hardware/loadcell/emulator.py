@@ -7,6 +7,13 @@ the virtual bench. Faults for tests: raw bytes, garbage, bad checksums, truncate
 frames, floods, silent slaves, and unplugging (the pty closes, the stable path vanishes)
 and plugging back in (a new pty behind the same stable path, like /dev/serial/by-id).
 
+With ``baud`` set the display has a baud rate of its own: frames take their time on the
+wire (the frame rate is capped by what the baud rate carries), and when the driver opens
+the port at another rate (read from the pty's settings, which the driver's
+``tcsetattr`` changes) the bytes are resampled bit by bit as a UART at the driver's rate
+would receive them (:mod:`.uart`), in both directions. A pty carries no parity setting,
+so only the baud rate is emulated this way.
+
 All pty I/O happens on the emulator's own thread; the public methods hand it work.
 """
 
@@ -18,6 +25,7 @@ import queue
 import random
 import select
 import struct
+import termios
 import threading
 import time
 from collections.abc import Callable
@@ -31,10 +39,15 @@ from scan_ros.hardware.loadcell.parsers import (
     with_crc,
     xor_checksum,
 )
+from scan_ros.hardware.loadcell.uart import UartLine
 from scan_ros.hardware.loadcell.units import from_newtons
 from scan_ros.hardware.pty_pair import PtyPair
 
 ASCII_STYLES = ('status', 'a12e', 'plain')
+
+# termios speed codes -> baud rates
+_SPEEDS = {getattr(termios, name): int(name[1:]) for name in dir(termios)
+           if name.startswith('B') and name[1:].isdigit()}
 
 
 class SettableTensionSource(TensionSource):
@@ -69,7 +82,7 @@ def encode_ascii_line(value: float, unit_text: str, decimals: int, *, style: str
         number = f'{abs(value):07.{decimals}f}'
         if value < 0:
             number = '-' + number[1:]
-        body = ('WN' if net else 'WG') + ('    OL ' if overload else number) + unit_text
+        body = ('WN' if net else 'WG') + ('     OL' if overload else number) + unit_text
         checksum = True
     elif style == 'plain':
         body = 'OL' if overload else f'{value:+.{decimals}f} {unit_text}'
@@ -115,7 +128,8 @@ class LoadCellEmulator:
                  slaves: dict[int, dict[int, str]] | None = None,
                  register_format: RegisterFormat | None = None,
                  functions: tuple[int, ...] = (3, 4), reply_delay_s: float = 0.0,
-                 link_path: str | None = None, seed: int = 0) -> None:
+                 link_path: str | None = None, seed: int = 0, baud: int | None = None,
+                 repeat: int = 1) -> None:
         if fmt not in FORMATS:
             raise ValueError(f'unknown load-cell format {fmt!r}')
         if fmt in CONTINUOUS_FORMATS and channel is None:
@@ -139,8 +153,13 @@ class LoadCellEmulator:
         self.functions = tuple(functions)
         self.reply_delay_s = reply_delay_s
         self.link_path = link_path
+        self.baud = baud
+        self.repeat = max(1, int(repeat))     # each reading sent this many times
         self.stable = True
         self.net = False
+        self._line = UartLine(baud) if baud else None   # display -> driver
+        self._repeats_left = 0
+        self._held: tuple[float, bool] = (0.0, False)
         # counters
         self.frames_sent = 0
         self.requests = 0
@@ -207,6 +226,16 @@ class LoadCellEmulator:
         self.stop()
 
     # ---- faults (thread-safe) --------------------------------------------------------
+
+    def listener_baud(self) -> int | None:
+        """The baud rate the driver set on its end of the pty (None when unknown)."""
+        pty = self._pty
+        if pty is None:
+            return None
+        try:
+            return _SPEEDS.get(termios.tcgetattr(pty.master_fd)[4])
+        except (termios.error, OSError):
+            return None
 
     def unplug(self) -> None:
         """Close the pty (the driver's port fails) and remove the stable link."""
@@ -280,9 +309,14 @@ class LoadCellEmulator:
                 continue
             if streaming and now >= next_frame:
                 if self._pty is not None:
-                    self._write(self._frame(now))
+                    self._send(self._frame(now), now)
                 next_frame = max(next_frame + period, now - period)
+                if self._line is not None:      # the wire carries one frame at a time
+                    next_frame = max(next_frame, self._line.free_at_s)
             wait = max(0.0, next_frame - time.monotonic()) if streaming else 0.2
+            if self._line is not None and self._line.busy:
+                self._deliver(time.monotonic())
+                wait = min(wait, 0.005)
             fds = [self._wake_r] + ([self._pty.master_fd] if self._pty is not None else [])
             try:
                 ready, _, _ = select.select(fds, [], [], min(wait, 0.2))
@@ -295,6 +329,37 @@ class LoadCellEmulator:
                     pass
             if self._pty is not None and self._pty.master_fd in ready:
                 self._receive()
+
+    # ---- the wire (with ``baud``) ------------------------------------------------------
+
+    def _send(self, data: bytes, now: float) -> None:
+        """Frames onto the wire: at once without ``baud``; else at the display's rate,
+        resampled at the driver's rate when the two differ."""
+        line = self._line
+        if line is None:
+            self._write(data)
+            return
+        if self.listener_baud() in (None, self.baud) and not line.busy:
+            line.occupy(len(data), now)           # same rate: the bytes arrive as sent
+            self._write(data)
+        else:
+            line.send(data, now)
+            self._deliver(now)
+
+    def _deliver(self, now: float) -> None:
+        """What the driver's UART has received from the wire by ``now``."""
+        line = self._line
+        if line.busy:
+            self._write(line.receive(self.listener_baud() or self.baud, now))
+
+    def _burst(self, data: bytes, tx_baud: int | None, rx_baud: int | None) -> bytes:
+        """A burst with silence around it (a Modbus request or reply) as the other end's
+        UART receives it."""
+        if not tx_baud or not rx_baud or tx_baud == rx_baud:
+            return data
+        line = UartLine(tx_baud)
+        end = line.send(data, 0.0)
+        return line.receive(rx_baud, end + 12.0 / min(tx_baud, rx_baud))
 
     def _plug(self) -> None:
         if self._pty is not None:
@@ -352,7 +417,12 @@ class LoadCellEmulator:
         return value + 0.0, overload
 
     def _frame(self, now: float) -> bytes:
-        value, overload = self._display_value(self.channel, now)
+        if self._repeats_left > 0:            # the display has no new conversion yet
+            self._repeats_left -= 1
+            value, overload = self._held
+        else:
+            value, overload = self._held = self._display_value(self.channel, now)
+            self._repeats_left = self.repeat - 1
         corrupt = self._corrupt.pop(0) if self._corrupt else None
         if self.fmt == 'ascii_line':
             frame = encode_ascii_line(value, self.unit_text, self.decimals,
@@ -382,6 +452,8 @@ class LoadCellEmulator:
             return
         if self.fmt != 'modbus_rtu':
             return                    # a streaming display ignores what it is sent
+        if self.baud:
+            data = self._burst(data, self.listener_baud(), self.baud)
         self._rx = (self._rx + data)[-512:]
         while len(self._rx) >= 8:
             request, rest = self._rx[:8], self._rx[8:]
@@ -395,6 +467,8 @@ class LoadCellEmulator:
             if reply:
                 if self.reply_delay_s > 0:
                     time.sleep(self.reply_delay_s)
+                if self.baud:
+                    reply = self._burst(reply, self.baud, self.listener_baud())
                 self._write(reply)
 
     def _reply(self, request: bytes) -> bytes | None:

@@ -3,29 +3,35 @@
 Each parser is fed bytes as they arrive (any chunking: single bytes, half frames, many
 frames at once) and returns what those bytes completed: :class:`Frame` objects and
 :class:`FrameError` objects. It never raises on input and keeps its buffer bounded, so
-garbage, truncated frames and floods cost a counter, not a crash. Formats
-(facts in /work/shared/notes/hardware.md §5):
+garbage, truncated frames and floods cost a counter, not a crash. A frame that parses is
+not yet a reading: :mod:`.gate` checks it against the template the display has been
+sending and against how fast the cable can move. Formats, and what overload looks like:
 
 ``ascii_line``
     One reading per CR/LF-terminated line: optional status words (``ST``/``US``/``OL``,
     ``GS``/``NT``, comma-separated as on Selleton/Kern indicators, or glued ``WG``/``WN``
     as on the Yaohua XK3190-A12E), sign, digits with a decimal point, optional unit,
     and with ``checksum='xor_hex'`` two ASCII-hex digits: the XOR of every byte before them.
-    ``ST,GS,+  5.12kg``, ``WG004.139kg3D``, ``-0.25 N``.
+    ``ST,GS,+  5.12kg``, ``WG004.139kg3D``, ``-0.25 N``. Overload: the status word ``OL``
+    with blanks for the number (``OL,GS,+       ``), blanks and ``OL`` in the A12E's
+    weight field (``WG     OLkg`` and its checksum), or a line that reads ``OL``.
 ``xk3190_stx``
     Yaohua XK3190 continuous format 0: STX, sign, 6 digits, number of decimals, XOR of
     the 8 bytes after STX as two ASCII-hex digits, ETX (``\\x02+0015600 19\\x03`` without
-    the space = 1560).
+    the space = 1560). The manuals describe no overload frame; a frame without six
+    digits is malformed.
 ``xk3190_eq_reversed``
     XK3190 format 1: ``=`` and 8 characters, the display string least significant first,
     the sign (``0`` or ``-``) last, frames back to back with no line end
-    (``=000.3000`` = 3.000, ``=00.1000-`` = -1.00).
+    (``=000.3000`` = 3.000, ``=00.1000-`` = -1.00). No overload frame is documented.
 ``xk3190_eq``
     XK3190 format 2: ``=``, sign, the display string most significant first (``=-0001.00``).
+    No overload frame is documented.
 ``modbus_rtu``
     Replies to Modbus RTU reads of a register pair (:class:`ModbusReplyParser`, requests
     from :func:`modbus_read_request`), value int32 scaled by decimals or float32, any word
-    order, CRC-16 checked.
+    order, CRC-16 checked. Overload: a float32 infinity or an int32 at its limits
+    (0x7FFFFFFF, 0x80000000); a float32 NaN is malformed.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ import abc
 import math
 import re
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from scan_ros.hardware.loadcell.units import canonical_unit
 
@@ -54,6 +60,11 @@ class Frame:
 
     ``value`` is ±inf when the display reports overload (the sign where it gives one).
     ``unit`` is the unit named in the frame (canonical), None when the frame names none.
+    ``shape`` is the frame's template (see :mod:`.gate`): the layout with the digits and
+    the number's blank padding replaced by ``9`` and an explicit sign by ``s``; frames of
+    one display share it as long as the display's settings do not change. ``decimals``
+    is the number of digits after the point (None where the format has no such thing),
+    ``size`` the frame's length in bytes. The last three do not take part in ``==``.
     """
 
     value: float
@@ -61,6 +72,9 @@ class Frame:
     stable: bool | None = None
     net: bool | None = None
     overload: bool = False
+    shape: str = field(default='', compare=False)
+    decimals: int | None = field(default=None, compare=False)
+    size: int = field(default=0, compare=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,19 +142,31 @@ class FrameParser(abc.ABC):
 # ascii_line
 
 _LINE = re.compile(
-    r'\s*(?P<status>(?:[A-Za-z]{1,2}\s*,\s*)*)'   # ST, GS,  (Selleton / Kern)
-    r'(?P<prefix>[A-Za-z]{0,2}?)'                 # WG, wn   (Yaohua A12E)
-    r'\s*(?P<sign>[+-])?\s*'
-    r'(?P<num>\d+\.?\d*|\.\d+)?'
-    r'\s*(?P<unit>[A-Za-z]{1,3})?\s*$')
-_OVERLOAD = re.compile(r'(?<![A-Za-z])OL(?![A-Za-z])', re.IGNORECASE)
+    r'(?P<status>(?:\s*[A-Za-z]{1,2}\s*,)*)'      # ST, GS,  (Selleton / Kern)
+    r'(?P<prefix>\s*?[A-Za-z]{0,2}?)'             # WG, wn   (Yaohua A12E)
+    r'(?P<field>\s*(?P<sign>[+-])?\s*(?P<num>\d+\.?\d*|\.\d+))'
+    r'(?P<gap>\s*)(?P<unit>[A-Za-z]{1,3})?(?P<tail>\s*)$')
+# an overload line: status words and/or a prefix, maybe a sign, blanks, OL, maybe the unit
+_OVERLOAD_LINE = re.compile(
+    r'(?P<status>(?:\s*[A-Za-z]{1,2}\s*,)*)(?P<prefix>\s*?[A-Za-z]{0,2}?)'
+    r'\s*(?P<sign>[+-])?\s*(?P<ol>OL)?\s*(?P<unit>[A-Za-z]{1,3})?\s*$')
 
 # status word -> (stable, net); None = says nothing about it
 _STATUS_WORDS: dict[str, tuple[bool | None, bool | None]] = {
-    'ST': (True, None), 'US': (False, None),
+    'ST': (True, None), 'US': (False, None), 'OL': (False, None),
     'GS': (None, False), 'NT': (None, True), 'G': (None, False), 'N': (None, True),
     'WG': (None, False), 'WN': (None, True), 'W': (None, None),
 }
+
+# template masks (see Frame.shape): the number field keeps only its layout
+_FIELD_MASK = str.maketrans('0123456789 \t+-', '999999999999ss')
+_HEAD_MASK = str.maketrans('ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz', 'A' * 52)
+
+
+def _decimals(num: str) -> int:
+    """Digits after the decimal point of a number as sent."""
+    point = num.find('.')
+    return 0 if point < 0 else len(num) - point - 1
 
 
 class AsciiLineParser(FrameParser):
@@ -198,16 +224,14 @@ class AsciiLineParser(FrameParser):
             text = raw.decode('ascii')
         except UnicodeDecodeError:
             return self._bad(f'non-ASCII bytes in line {_printable(raw)}')
-        if 'L' in text or 'l' in text:
-            if _OVERLOAD.search(text):
-                self.frames += 1
-                return Frame(-math.inf if '-' in text else math.inf, None, False, None, True)
+        if 'OL' in text:
+            overload = self._overload(text, raw)
+            if overload is not None:
+                return overload
         match = _LINE.match(text)
         if match is None:
             return self._bad(f'not a reading: {_printable(raw)}')
-        status, prefix, sign, num, unit_text = match.groups()
-        if num is None:
-            return self._bad(f'no number in {_printable(raw)}')
+        status, prefix, field_text, sign, num, gap, unit_text, tail = match.groups()
         flags = self._status(status + prefix)
         if isinstance(flags, str):
             return self._bad(f'{flags} in {_printable(raw)}')
@@ -219,8 +243,33 @@ class AsciiLineParser(FrameParser):
         value = float(num)
         if sign == '-':
             value = -value
+        shape = ((status + prefix).translate(_HEAD_MASK) + field_text.translate(_FIELD_MASK)
+                 + gap + (unit_text or '') + tail)
         self.frames += 1
-        return Frame(value, unit, flags[0], flags[1], False)
+        return Frame(value, unit, flags[0], flags[1], False, shape, _decimals(num),
+                     len(raw) + 1)
+
+    def _overload(self, text: str, raw: bytes) -> Frame | FrameError | None:
+        """An overload line (``OL,GS,+``, ``WG     OLkg``, ``OL``), an error for a line that
+        says OL but is malformed otherwise, None for a line that is no overload line."""
+        match = _OVERLOAD_LINE.match(text)
+        if match is None:
+            return None
+        status, prefix, sign, ol, unit_text = match.groups()
+        words = [w.strip().upper() for w in (status + prefix).split(',') if w.strip()]
+        if ol is None and 'OL' not in words:
+            return None
+        flags = self._status(status + prefix)
+        if isinstance(flags, str):
+            return self._bad(f'{flags} in {_printable(raw)}')
+        unit = None
+        if unit_text is not None:
+            unit = canonical_unit(unit_text)
+            if unit is None:
+                return self._bad(f'unknown unit {unit_text!r} in {_printable(raw)}')
+        self.frames += 1
+        return Frame(-math.inf if sign == '-' else math.inf, unit, False, flags[1], True,
+                     '', None, len(raw) + 1)
 
     def _status(self, words: str) -> tuple[bool | None, bool | None] | str:
         """Stable and net flags from the status words, or an error text (cached)."""
@@ -247,6 +296,12 @@ class AsciiLineParser(FrameParser):
 
 # ---------------------------------------------------------------------------------------
 # fixed-length frames with a start byte
+
+_STX_SIGN = {b'+': 's', b'-': 's', b' ': ' '}
+# the display string of an '=' frame, most significant first: right-aligned digits with
+# at most one point, blank-padded on the left only (frames cut short and padded are not)
+_EQ_SHOWN = re.compile(rb' *(?:\d+\.?\d*|\.\d+)')
+
 
 class _StartByteParser(FrameParser):
     """Frames of ``length`` bytes beginning with ``start``; stray bytes between them are
@@ -321,9 +376,11 @@ class Xk3190StxParser(_StartByteParser):
         if actual != expected:
             return self._bad_checksum(
                 f'XOR checksum {actual:02X} != {expected:02X} in {_printable(frame)}')
-        value = int(digits) / 10 ** (decimals[0] - 0x30)
+        places = decimals[0] - 0x30
+        value = int(digits) / 10 ** places
         self.frames += 1
-        return Frame(-value if sign == b'-' else value)
+        return Frame(-value if sign == b'-' else value, shape=f'{_STX_SIGN[sign]}{places}',
+                     decimals=places, size=len(frame))
 
 
 class Xk3190EqualsParser(_StartByteParser):
@@ -340,16 +397,18 @@ class Xk3190EqualsParser(_StartByteParser):
     def _parse(self, frame: bytes) -> Event:
         payload = frame[1:]
         if self._reversed:
-            sign, body = payload[-1:], payload[-2::-1]
+            sign, shown = payload[-1:], payload[-2::-1]
         else:
-            sign, body = payload[:1], payload[1:]
-        body = body.strip()
-        if sign not in (b'0', b'-', b'+', b' ') or not body \
-                or not body.replace(b'.', b'', 1).isdigit():
+            sign, shown = payload[:1], payload[1:]
+        # the sign is '0' (or '+') or '-': a blank there is a damaged frame, not a plus
+        if sign not in (b'0', b'+', b'-') or _EQ_SHOWN.fullmatch(shown) is None:
             return self._bad(f'bad XK3190 "=" frame {_printable(frame)}')
-        value = float(body)
+        text = shown.decode('ascii')
+        value = float(text)
         self.frames += 1
-        return Frame(-value if sign == b'-' else value)
+        return Frame(-value if sign == b'-' else value,
+                     shape='s' + text.translate(_FIELD_MASK), decimals=_decimals(text),
+                     size=len(frame))
 
 
 # ---------------------------------------------------------------------------------------
@@ -396,6 +455,9 @@ _EXCEPTIONS = {1: 'illegal function', 2: 'illegal data address', 3: 'illegal dat
                4: 'slave device failure', 6: 'slave device busy'}
 
 
+INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1
+
+
 @dataclass(frozen=True)
 class RegisterFormat:
     """How a value sits in a register pair: int32 scaled by ``decimals`` or float32,
@@ -423,11 +485,18 @@ class RegisterFormat:
         return data[::-1]
 
     def decode(self, data: bytes) -> float:
-        """The value in four register bytes as they came off the wire."""
+        """The value in four register bytes as they came off the wire.
+
+        Overload reads ±inf: a float32 infinity, or an int32 at its limits (a display
+        cannot show those, it saturates there). A float32 NaN comes back as NaN.
+        """
         abcd = self._reorder(data)
         if self.value_type == 'float32':
             return struct.unpack('>f', abcd)[0]
-        return struct.unpack('>i', abcd)[0] / 10 ** self.decimals
+        raw = struct.unpack('>i', abcd)[0]
+        if raw in (INT32_MIN, INT32_MAX):
+            return math.copysign(math.inf, raw)
+        return raw / 10 ** self.decimals
 
     def encode(self, value: float) -> bytes:
         """Four register bytes in wire order (int32 saturates at its range)."""
@@ -436,7 +505,7 @@ class RegisterFormat:
         else:
             scaled = value * 10 ** self.decimals
             raw = round(scaled) if math.isfinite(scaled) else (1 if scaled > 0 else -1) * 2 ** 31
-            abcd = struct.pack('>i', max(-2 ** 31, min(2 ** 31 - 1, raw)))
+            abcd = struct.pack('>i', max(INT32_MIN, min(INT32_MAX, raw)))
         return self._reorder(abcd)
 
 
@@ -456,6 +525,7 @@ class ModbusReplyParser(FrameParser):
         self._expect: tuple[int, int, int] | None = None
         self._echo = b''
         self._stray_reported = False
+        self.replies = 0          # replies with a valid CRC: values and exceptions
 
     @property
     def waiting(self) -> bool:
@@ -539,16 +609,26 @@ class ModbusReplyParser(FrameParser):
         crc = frame[-2] | frame[-1] << 8
         if modbus_crc16(frame[:-2]) != crc:
             out.append(self._bad_checksum(f'CRC error in reply from slave {slave}'))
-        elif got != function:
+            return out + (self._stray(rest) if rest else [])
+        self.replies += 1
+        if got != function:
             code = frame[2]
             out.append(self._bad(f'slave {slave} exception {code} '
                                  f'({_EXCEPTIONS.get(code, "unknown")})'))
         else:
-            self.frames += 1
-            out.append(Frame(self.format.decode(frame[3:7])))
+            out.append(self._value(frame))
         if rest:
             out += self._stray(rest)
         return out
+
+    def _value(self, frame: bytes) -> Event:
+        value = self.format.decode(frame[3:7])
+        if math.isnan(value):
+            return self._bad(f'slave {frame[0]} sent NaN (no valid reading)')
+        self.frames += 1
+        int32 = self.format.value_type == 'int32'
+        return Frame(value, overload=math.isinf(value), shape=self.format.value_type,
+                     decimals=self.format.decimals if int32 else None, size=len(frame))
 
 
 def make_parser(fmt: str, checksum: str = 'none',

@@ -26,6 +26,8 @@ from scan_ros.hardware.interfaces import (
     TensionStats,
 )
 from scan_ros.hardware.loadcell.config import SerialTensionConfig
+from scan_ros.hardware.loadcell.diagnosis import LinkWindow, Problem, link_problem
+from scan_ros.hardware.loadcell.gate import ReadingGate
 from scan_ros.hardware.loadcell.parsers import (
     CHECKSUM,
     Frame,
@@ -36,7 +38,7 @@ from scan_ros.hardware.loadcell.parsers import (
     make_parser,
     modbus_read_request,
 )
-from scan_ros.hardware.loadcell.units import Calibration, to_newtons
+from scan_ros.hardware.loadcell.units import NEWTONS_PER_UNIT, Calibration, to_newtons
 
 READ_CHUNK = 4096          # bytes per read; bounds the work per ready port
 PARITIES = {'none': serial.PARITY_NONE, 'even': serial.PARITY_EVEN, 'odd': serial.PARITY_ODD}
@@ -46,6 +48,7 @@ PARITIES = {'none': serial.PARITY_NONE, 'even': serial.PARITY_EVEN, 'odd': seria
 class _Channel:
     name: str
     calibration: Calibration
+    gate: ReadingGate
     slave_id: int = 0
     register: int = 0
     stats: TensionStats = field(default_factory=TensionStats)
@@ -66,6 +69,11 @@ class _Link:
     retry_at_s: float = 0.0
     backoff_s: float = 0.0
     error: str = ''
+    # what the port did lately, and the likely cause when it gave no reading
+    window: LinkWindow = field(default_factory=LinkWindow)
+    window_start_s: float = 0.0
+    problem: Problem | None = None
+    frame_clock_s: float = 0.0            # when the last frame was complete, on the wire
     # modbus polling
     next_index: int = 0
     waiting: _Channel | None = None
@@ -85,7 +93,9 @@ class SerialTensionSensor(TensionSensor):
         self._channels: dict[str, _Channel] = {}
         links: dict[str, _Link] = {}
         for i, name in enumerate(config.channels):
-            channel = _Channel(name, Calibration(config.scale[i], config.offset_n[i]))
+            channel = _Channel(name, Calibration(config.scale[i], config.offset_n[i]),
+                               ReadingGate(config.template_frames, config.max_rate_n_s,
+                                           config.confirm))
             if config.modbus:
                 channel.slave_id = config.modbus_slave_ids[i]
                 channel.register = config.modbus_registers[i]
@@ -96,8 +106,12 @@ class SerialTensionSensor(TensionSensor):
             links[path].channels.append(channel)
         self._links = list(links.values())
         self._link_of = {ch.name: link for link in self._links for ch in link.channels}
+        # one character on the wire: start bit, 8 data bits, parity, stop bits
+        self._char_s = (9 + (config.parity != 'none') + config.stop_bits) / config.baud
         # Modbus RTU: at least 3.5 character times of silence between frames
         self._gap_s = max(3.5 * 11.0 / config.baud, 0.00175)
+        # a port without a single reading for this long gets its likely cause diagnosed
+        self._window_s = max(1.0, config.frame_timeout_s)
 
     # ---- TensionSensor ------------------------------------------------------------------
 
@@ -109,7 +123,8 @@ class SerialTensionSensor(TensionSensor):
     def stats(self) -> TensionStats:
         total = TensionStats()
         for ch in self._channels.values():
-            for key in ('frames', 'malformed', 'checksum_failures', 'timeouts', 'reconnects'):
+            for key in ('frames', 'malformed', 'checksum_failures', 'timeouts', 'reconnects',
+                        'rejected'):
                 setattr(total, key, getattr(total, key) + getattr(ch.stats, key))
         return total
 
@@ -196,7 +211,13 @@ class SerialTensionSensor(TensionSensor):
         info: dict[str, object] = {'port': link.path, 'port_state': link.state}
         info.update(vars(replace(ch.stats)))
         info['tare_n'] = ch.calibration.tare_n
+        info['rejected_layout'] = ch.gate.rejected
+        info['held_jumps'] = ch.gate.held
+        info['layouts'] = ' / '.join(ch.gate.template.learned)
         info['last_error'] = link.error if link.state == 'lost' else ch.last_error
+        problem = link.problem if link.state == 'open' else None
+        info['problem'] = problem.message if problem else ''
+        info['problem_kind'] = problem.kind if problem else ''
         return info
 
     # ---- internals -----------------------------------------------------------------------
@@ -213,6 +234,7 @@ class SerialTensionSensor(TensionSensor):
                     continue
             if link.state != 'open':
                 continue
+            wake = min(wake, self._diagnose(link, now))
             if self.config.modbus:
                 wake = min(wake, self._modbus_step(link, now, readings))
             else:
@@ -224,6 +246,24 @@ class SerialTensionSensor(TensionSensor):
                         ch.silence_from_s = now
                     wake = min(wake, ch.silence_from_s + timeout)
         return wake
+
+    def _diagnose(self, link: _Link, now: float) -> float:
+        """Close the port's window when it is due: a window without readings gets its
+        likely cause (see :mod:`.diagnosis`); returns when the next window closes."""
+        due = link.window_start_s + self._window_s
+        if now < due:
+            return due
+        window = link.window
+        if window.readings:
+            link.problem = None
+        else:
+            gate = link.channels[0].gate
+            link.problem = link_problem(self.config.format, link.path, window,
+                                        round(now - link.window_start_s, 1), gate.reason,
+                                        self.config.template_frames)
+        link.window = LinkWindow()
+        link.window_start_s = now
+        return now + self._window_s
 
     def _modbus_step(self, link: _Link, now: float, readings: list[TensionReading]) -> float:
         parser = link.parser
@@ -260,6 +300,7 @@ class SerialTensionSensor(TensionSensor):
             self._lose(link, exc, now)
             return link.retry_at_s
         parser.expect(ch.slave_id, self.config.modbus_function, 2, request)
+        link.window.requests += 1
         link.waiting = ch
         link.reply_deadline_s = now + self.config.response_timeout_s
         link.next_request_s = now + 1.0 / (self.config.poll_hz * len(link.channels))
@@ -277,30 +318,60 @@ class SerialTensionSensor(TensionSensor):
         stamp = time.time()
         modbus = self.config.modbus
         target = link.waiting if modbus else link.channels[0]
+        window = link.window
+        window.add_bytes(data)
+        replies_before = getattr(link.parser, 'replies', 0)
         readings = []
         for event in link.parser.feed(data):
             ch = target or link.channels[(link.next_index - 1) % len(link.channels)]
             if isinstance(event, Frame):
-                readings.append(self._reading(ch, event, now, stamp))
+                window.frames += 1
+                reading = self._offer(link, ch, event, now, stamp)
+                if reading is not None:
+                    readings.append(reading)
             elif isinstance(event, FrameError):
+                ch.gate.interrupt()
                 if event.kind == CHECKSUM:
                     ch.stats.checksum_failures += 1
                 else:
                     ch.stats.malformed += 1
                 ch.last_error = event.message
+        window.replies += getattr(link.parser, 'replies', 0) - replies_before
+        if readings:
+            window.readings += len(readings)
+            link.problem = None
         if modbus and link.waiting is not None and not link.parser.waiting:
             link.waiting = None                     # reply (or error) complete
             link.next_request_s = max(link.next_request_s, now + self._gap_s)
         return readings
 
-    def _reading(self, ch: _Channel, frame: Frame, now: float, stamp: float) -> TensionReading:
+    def _offer(self, link: _Link, ch: _Channel, frame: Frame, now: float,
+               stamp: float) -> TensionReading | None:
+        """The frame's reading, or None when the gate keeps it back (counted)."""
         unit = frame.unit or self.config.unit
         force = frame.value if frame.overload else to_newtons(frame.value, unit)
+        ch.stats.frames += 1
+        if self.config.modbus:
+            t = now
+        else:
+            # frames that arrive together were sent one after the other on the wire
+            t = max(now, link.frame_clock_s + frame.size * self._char_s)
+            link.frame_clock_s = t
+        resolution = 0.0 if frame.decimals is None \
+            else NEWTONS_PER_UNIT[unit] * 10.0 ** -frame.decimals
+        if not ch.gate.offer(frame, force, t, resolution):
+            ch.stats.rejected = ch.gate.rejected + ch.gate.held
+            if ch.gate.reason:
+                ch.last_error = ch.gate.reason
+            return None
+        return self._reading(ch, frame, force, now, stamp)
+
+    def _reading(self, ch: _Channel, frame: Frame, force: float, now: float,
+                 stamp: float) -> TensionReading:
         with self._lock:
             ch.last_force_n = force
             ch.last_frame_s = ch.silence_from_s = now
             tension = ch.calibration.apply(force) if math.isfinite(force) else force
-        ch.stats.frames += 1
         if frame.overload:
             ch.last_error = 'display reports overload'
         return TensionReading(ch.name, tension, stamp, frame.stable)
@@ -323,7 +394,12 @@ class SerialTensionSensor(TensionSensor):
         link.parser.reset()
         link.waiting = None
         link.next_request_s = now
+        link.window = LinkWindow()
+        link.window_start_s = now
+        link.problem = None
+        link.frame_clock_s = 0.0
         for ch in link.channels:
+            ch.gate.reset()
             ch.silence_from_s = now
             if link.ever_opened:
                 ch.stats.reconnects += 1
