@@ -233,32 +233,46 @@ def test_xk3190_stx_garbage_flood_reported_once_and_bounded():
 
 def test_reversed_equals_worked_examples():
     p = Xk3190EqualsParser(reversed_digits=True)
+    # a frame is complete when the next one starts (or a line end follows)
     assert p.feed(b'=000.3000=000.3000=00.1000-=00.1000-') == \
-        [Frame(3.0), Frame(3.0), Frame(-1.0), Frame(-1.0)]
+        [Frame(3.0), Frame(3.0), Frame(-1.0)]
+    assert p.feed(b'=') == [Frame(-1.0)]
     assert encode_xk3190_eq(3.0, 3, True) == b'=000.3000'
     assert encode_xk3190_eq(-1.0, 2, True) == b'=00.1000-'
-    assert feed_bytewise(Xk3190EqualsParser(True), b'=000.3000' * 4) == [Frame(3.0)] * 4
+    assert feed_bytewise(Xk3190EqualsParser(True), b'=000.3000' * 4 + b'\r\n') == \
+        [Frame(3.0)] * 4
 
 
 def test_forward_equals_worked_examples():
     p = Xk3190EqualsParser(reversed_digits=False)
-    assert p.feed(b'=0003.000=-0001.00') == [Frame(3.0), Frame(-1.0)]
+    assert p.feed(b'=0003.000=-0001.00=') == [Frame(3.0), Frame(-1.0)]
     assert encode_xk3190_eq(3.0, 3, False) == b'=0003.000'
 
 
 def test_reversed_equals_malformed_and_truncated():
     p = Xk3190EqualsParser(True)
     out = p.feed(b'=000.3' + b'=000.3000' + b'=0A0.3000' + b'=000.300x' + b'zz'
-                 + b'=000.3000' + b'zz' + b'=000.3000')
+                 + b'=000.3000' + b'=000.3000' + b'zz' + b'=000.3000=')
     assert frames(out) == [Frame(3.0)] * 3
-    # truncated, letter, bad sign, the 'zz' after a good frame (the 'zz' right after a bad
-    # frame is taken as its remains and not counted twice)
+    # truncated, letter, bad sign, the frame the first 'zz' follows (the 'zz' right after
+    # a bad frame is taken as its remains and not counted twice)
     assert len(errors(out, MALFORMED)) == 4
     assert len(p._buf) < 9
 
 
+def test_equals_frame_with_a_byte_too_many_is_not_taken_shifted():
+    # -0.208 with one '0' duplicated: the first 9 bytes would read +0.208 (sign '0')
+    p = Xk3190EqualsParser(True)
+    out = p.feed(b'=802.0000-=802.000-=')
+    assert frames(out) == [Frame(-0.208)]
+    assert 'followed by' in errors(out, MALFORMED)[0].message
+    p = Xk3190EqualsParser(False)             # '=0000.116' with a '0' duplicated
+    assert frames(p.feed(b'=00000.116=0000.116=')) == [Frame(0.116)]
+
+
 def test_reversed_equals_no_decimal_point():
-    assert Xk3190EqualsParser(True).feed(encode_xk3190_eq(1234.0, 0, True)) == [Frame(1234.0)]
+    assert Xk3190EqualsParser(True).feed(encode_xk3190_eq(1234.0, 0, True) + b'=') == \
+        [Frame(1234.0)]
 
 
 # ---- Modbus RTU ----------------------------------------------------------------------------

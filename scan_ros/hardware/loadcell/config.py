@@ -69,13 +69,13 @@ class SerialTensionConfig:
     response_timeout_s: float = setting(0.1, 'modbus_rtu: wait this long for a reply',
                                         low=0.002, high=5.0)
     template_frames: int = setting(
-        3, 'frames in a row with one layout (length, fields, decimals, sign, unit) before '
-        'that layout is trusted; frames in any other layout are rejected', low=2, high=50,
+        10, 'frames in a row with one layout (length, fields, decimals, sign, unit) before '
+        'that layout is trusted; frames in any other layout are rejected', low=2, high=100,
         read_only=True)
     max_rate_n_s: float = setting(
         200.0, 'fastest a cable tension can change [N/s]: servo speed x spool radius x '
         'cable stiffness (5.8 rad/s x 0.01 m x 3000 N/m = 174 on the SCAN bench); a '
-        'reading further from the last one than this allows waits for a second frame',
+        'reading is published only when it agrees with the frame before it this closely',
         low=0.1, high=1e6, read_only=True)
     confirm: str = setting(
         'jumps', 'jumps: only readings beyond max_rate_n_s wait for a confirming frame; '

@@ -19,6 +19,7 @@ All pty I/O happens on the emulator's own thread; the public methods hand it wor
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 import queue
@@ -129,7 +130,8 @@ class LoadCellEmulator:
                  register_format: RegisterFormat | None = None,
                  functions: tuple[int, ...] = (3, 4), reply_delay_s: float = 0.0,
                  link_path: str | None = None, seed: int = 0, baud: int | None = None,
-                 repeat: int = 1) -> None:
+                 repeat: int = 1,
+                 damage: Callable[[int, bytes], bytes] | None = None) -> None:
         if fmt not in FORMATS:
             raise ValueError(f'unknown load-cell format {fmt!r}')
         if fmt in CONTINUOUS_FORMATS and channel is None:
@@ -160,6 +162,9 @@ class LoadCellEmulator:
         self._line = UartLine(baud) if baud else None   # display -> driver
         self._repeats_left = 0
         self._held: tuple[float, bool] = (0.0, False)
+        # every frame's shown value (±inf for overload): the truth for fault tests
+        self.damage = damage          # (frame index, frame) -> the bytes to send instead
+        self.sent_values: collections.deque[float] = collections.deque(maxlen=100_000)
         # counters
         self.frames_sent = 0
         self.requests = 0
@@ -438,6 +443,9 @@ class LoadCellEmulator:
             frame = encode_xk3190_eq(value, self.decimals, self.fmt == 'xk3190_eq_reversed')
         if corrupt == 'partial':
             frame = frame[:len(frame) // 2]
+        self.sent_values.append(math.copysign(math.inf, value or 1.0) if overload else value)
+        if self.damage is not None:
+            frame = self.damage(self.frames_sent, frame)
         self.frames_sent += 1
         return frame
 

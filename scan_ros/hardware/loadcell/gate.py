@@ -31,19 +31,55 @@ import math
 from collections import OrderedDict
 
 from scan_ros.hardware.loadcell.parsers import Frame
+from scan_ros.hardware.loadcell.units import NEWTONS_PER_UNIT, to_newtons
 
 CONFIRM_MODES = ('jumps', 'changes')
 
 
-class TemplateLock:
-    """The frame shapes a display has been sending (see the module docstring)."""
+def frame_force(frame: Frame, default_unit: str) -> tuple[float, float]:
+    """The frame's force [N] (±inf for overload) and one count of the display [N] (0 where
+    the format does not say); ``default_unit`` when the frame names no unit."""
+    unit = frame.unit or default_unit
+    if frame.overload:
+        return frame.value, 0.0
+    count = 0.0 if frame.decimals is None else NEWTONS_PER_UNIT[unit] * 10.0 ** -frame.decimals
+    return to_newtons(frame.value, unit), count
 
-    def __init__(self, frames_to_learn: int = 3, capacity: int = 6) -> None:
+
+class WireClock:
+    """When frames were complete on the wire: frames read together (a USB adapter hands
+    over several at once) were still sent one after the other, ``char_s`` per byte."""
+
+    def __init__(self, char_s: float) -> None:
+        self.char_s = char_s
+        self._last = -math.inf
+
+    def stamp(self, frame_size: int, now_s: float) -> float:
+        self._last = max(now_s, self._last + frame_size * self.char_s)
+        return self._last
+
+    def reset(self) -> None:
+        self._last = -math.inf
+
+
+class TemplateLock:
+    """The frame shapes a display has been sending (see the module docstring).
+
+    A learned shape that has not come for ``forget_after`` frames (default: ten times
+    ``frames_to_learn``) is forgotten: a display whose field grew a digit long ago no
+    longer vouches for the narrower layout a lost digit would give. When every shape is
+    forgotten, the lock learns again from scratch.
+    """
+
+    def __init__(self, frames_to_learn: int = 10, capacity: int = 6,
+                 forget_after: int | None = None) -> None:
         if frames_to_learn < 1 or capacity < 1:
             raise ValueError('frames_to_learn and capacity must be at least 1')
         self.frames_to_learn = frames_to_learn
         self.capacity = capacity
-        self._learned: OrderedDict[str, None] = OrderedDict()
+        self.forget_after = forget_after or 10 * frames_to_learn
+        self._learned: OrderedDict[str, int] = OrderedDict()    # shape -> frame last seen
+        self._frames = 0
         self._run_shape: str | None = None
         self._run = 0
 
@@ -63,7 +99,14 @@ class TemplateLock:
 
     def check(self, shape: str) -> bool:
         """True when a frame of ``shape`` may be used (learned now or before)."""
+        self._frames += 1
+        while self._learned:
+            oldest, seen = next(iter(self._learned.items()))
+            if self._frames - seen <= self.forget_after:
+                break
+            del self._learned[oldest]
         if shape in self._learned:
+            self._learned[shape] = self._frames
             self._learned.move_to_end(shape)
             self._run_shape, self._run = None, 0
             return True
@@ -73,7 +116,7 @@ class TemplateLock:
             self._run_shape, self._run = shape, 1
         if self._run < self.frames_to_learn:
             return False
-        self._learned[shape] = None
+        self._learned[shape] = self._frames
         if len(self._learned) > self.capacity:
             self._learned.popitem(last=False)
         self._run_shape, self._run = None, 0
@@ -97,9 +140,20 @@ def _agree(a: float, b: float, bound: float) -> bool:
 
 
 class JumpCheck:
-    """Readings [N] that move no faster than the cable can (see the module docstring)."""
+    """Readings [N] that move no faster than the cable can (see the module docstring).
 
-    def __init__(self, max_rate_n_s: float, confirm: str = 'jumps') -> None:
+    A frame *agrees* with the frame before it when it lies within what the cable can move
+    in the time between them (``confirm='jumps'``), or equals it within half a count
+    (``'changes'``). While frames agree, each is published as it comes. A frame that does
+    not agree is held, and after it publishing resumes only once ``after_jump`` frames in
+    a row have agreed (two by default: a real step costs two frames, while a damaged frame
+    is never published, nor is one damaged the same way twice in a row). In ``'changes'``
+    mode one equal frame is enough: two equal frames are already the confirmation; an
+    overload needs one second overload frame too.
+    """
+
+    def __init__(self, max_rate_n_s: float, confirm: str = 'jumps',
+                 after_jump: int = 2) -> None:
         if confirm not in CONFIRM_MODES:
             raise ValueError(f'unknown confirm mode {confirm!r} (one of '
                              f'{", ".join(CONFIRM_MODES)})')
@@ -107,18 +161,25 @@ class JumpCheck:
             raise ValueError('max_rate_n_s must be positive')
         self.max_rate_n_s = float(max_rate_n_s)
         self.confirm = confirm
+        self.after_jump = 1 if confirm == 'changes' else max(1, after_jump)
         self.reset()
 
     @property
     def has_reference(self) -> bool:
         """A reading was published since the start or the last :meth:`reset`."""
-        return self._last is not None
+        return self._published
 
     def reset(self) -> None:
-        """No reference any more: the next reading needs a second one to confirm it."""
-        self._last: tuple[float, float] | None = None      # published (force, time)
-        self._pending: tuple[float, float] | None = None   # a jump waiting for a second
-        self._previous: float | None = None                # the frame before ('changes')
+        """No reference any more: the next reading needs others to confirm it."""
+        self._previous: tuple[float, float] | None = None     # the last frame (force, time)
+        self._published = False
+        self.restart()
+
+    def restart(self) -> None:
+        """Frames were lost since the last one: publish again only after ``after_jump``
+        frames in a row agree (over a gap the jump bound proves little)."""
+        self._streak = 0          # frames in a row that agreed, since one did not
+        self._steady = False      # the last frame was published
 
     def bound_n(self, dt_s: float, resolution_n: float) -> float:
         """How far the tension can move in ``dt_s`` [N]."""
@@ -128,21 +189,23 @@ class JumpCheck:
         """True when the reading ``force_n`` at ``t_s`` may be published."""
         if math.isnan(force_n):
             return False
-        previous, self._previous = self._previous, force_n
-        if self.confirm == 'changes':
-            ok = previous is not None and _agree(force_n, previous, 0.5 * resolution_n)
+        previous, self._previous = self._previous, (force_n, t_s)
+        if previous is None:
+            agrees = False
+        elif self.confirm == 'changes':
+            agrees = _agree(force_n, previous[0], 0.5 * resolution_n)
         else:
-            ok = self._last is not None and _agree(
-                force_n, self._last[0], self.bound_n(t_s - self._last[1], resolution_n))
-            pending = self._pending
-            if not ok and pending is not None:
-                ok = _agree(force_n, pending[0], self.bound_n(t_s - pending[1], resolution_n))
-        if ok:
-            self._last = (force_n, t_s)
-            self._pending = None
-        else:
-            self._pending = (force_n, t_s)
-        return ok
+            agrees = _agree(force_n, previous[0],
+                            self.bound_n(t_s - previous[1], resolution_n))
+        if not agrees:
+            self._streak, self._steady = 0, False
+            return False
+        self._streak += 1
+        # overload confirmed by a second overload frame is published at once: a false
+        # overload stops a pull, a late one lets it go on
+        self._steady = self._steady or self._streak >= self.after_jump or math.isinf(force_n)
+        self._published = self._published or self._steady
+        return self._steady
 
 
 class ReadingGate:
@@ -153,13 +216,14 @@ class ReadingGate:
     back ('' when it was not, or while the first layout and reading are being learned).
     """
 
-    def __init__(self, frames_to_learn: int = 3, max_rate_n_s: float = 200.0,
+    def __init__(self, frames_to_learn: int = 10, max_rate_n_s: float = 200.0,
                  confirm: str = 'jumps') -> None:
         self.template = TemplateLock(frames_to_learn)
         self.jumps = JumpCheck(max_rate_n_s, confirm)
         self.rejected = 0
         self.held = 0
         self.reason = ''
+        self._lost = 0            # frames in a row that were malformed or rejected
 
     def offer(self, frame: Frame, force_n: float, t_s: float, resolution_n: float) -> bool:
         """True when ``frame`` (its force ``force_n`` [N], at ``t_s``) is to be published."""
@@ -167,24 +231,31 @@ class ReadingGate:
         if not frame.overload:
             was_locked = self.template.locked
             if not self.template.check(frame.shape):
+                self._lost += 1
                 if was_locked:
                     self.rejected += 1
                     self.reason = (f'frame layout {frame.shape!r} is not the display\'s '
                                    f'({" / ".join(repr(s) for s in self.template.learned)})')
                 return False
+        if self._lost >= 2:       # more than one frame lost: confirm afresh
+            self.jumps.restart()
+        self._lost = 0
         started = self.jumps.has_reference
         if self.jumps.check(force_n, t_s, resolution_n):
             return True
         if not started:
             return False          # the first reading after a start waits for a second
         self.held += 1
-        self.reason = f'reading {force_n:.4g} N waits for a second frame to confirm it'
+        self.reason = (f'reading {force_n:.4g} N does not agree with the frame before it '
+                       f'(a jump faster than max_rate_n_s): waits for a second frame')
         return False
 
     def interrupt(self) -> None:
         """A malformed frame arrived."""
         self.template.interrupt()
+        self._lost += 1
 
     def reset(self) -> None:
         self.template.reset()
         self.jumps.reset()
+        self._lost = 0

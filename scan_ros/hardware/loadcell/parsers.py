@@ -298,6 +298,7 @@ class AsciiLineParser(FrameParser):
 # fixed-length frames with a start byte
 
 _STX_SIGN = {b'+': 's', b'-': 's', b' ': ' '}
+_FOLLOWERS = {b'=': frozenset(b'= \t\r\n')}
 # the display string of an '=' frame, most significant first: right-aligned digits with
 # at most one point, blank-padded on the left only (frames cut short and padded are not)
 _EQ_SHOWN = re.compile(rb' *(?:\d+\.?\d*|\.\d+)')
@@ -305,10 +306,16 @@ _EQ_SHOWN = re.compile(rb' *(?:\d+\.?\d*|\.\d+)')
 
 class _StartByteParser(FrameParser):
     """Frames of ``length`` bytes beginning with ``start``; stray bytes between them are
-    reported once per run, whitespace between frames is ignored."""
+    reported once per run, whitespace between frames is ignored.
+
+    With ``needs_follower`` (formats without an end byte) a frame is only taken once the
+    byte after it shows that it ended there: the next start byte or whitespace. A frame
+    with a byte too many (a duplicated digit) would otherwise parse, shifted by one.
+    """
 
     start = b''
     length = 0
+    needs_follower = False
 
     def __init__(self) -> None:
         super().__init__()
@@ -338,7 +345,7 @@ class _StartByteParser(FrameParser):
                 return out
             if j > i:
                 self._stray(buf[i:j], out)
-            if n - j < length:
+            if n - j < length + self.needs_follower:
                 self._buf = buf[j:]
                 return out
             frame = buf[j:j + length]
@@ -347,6 +354,13 @@ class _StartByteParser(FrameParser):
                 out.append(self._bad(f'truncated frame {_printable(frame[:restart])}'))
                 self._skipping = False
                 i = j + restart
+                continue
+            if self.needs_follower and buf[j + length] not in _FOLLOWERS[start]:
+                out.append(self._bad(f'frame {_printable(frame)} is followed by '
+                                     f'{_printable(buf[j + length:j + length + 1])}, '
+                                     f'not by the next frame'))
+                self._skipping = True         # the stray bytes belong to this report
+                i = j + length
                 continue
             event = self._parse(frame)
             self._skipping = isinstance(event, FrameError)
@@ -385,10 +399,12 @@ class Xk3190StxParser(_StartByteParser):
 
 class Xk3190EqualsParser(_StartByteParser):
     """``xk3190_eq_reversed`` (format 1, ``reversed_digits=True``) and ``xk3190_eq``
-    (format 2): ``=`` and 8 characters, frames back to back."""
+    (format 2): ``=`` and 8 characters, frames back to back; a frame is complete when
+    the next one starts (or a line end follows)."""
 
     start = b'='
     length = 9
+    needs_follower = True
 
     def __init__(self, reversed_digits: bool) -> None:
         super().__init__()

@@ -27,7 +27,7 @@ from scan_ros.hardware.interfaces import (
 )
 from scan_ros.hardware.loadcell.config import SerialTensionConfig
 from scan_ros.hardware.loadcell.diagnosis import LinkWindow, Problem, link_problem
-from scan_ros.hardware.loadcell.gate import ReadingGate
+from scan_ros.hardware.loadcell.gate import ReadingGate, WireClock, frame_force
 from scan_ros.hardware.loadcell.parsers import (
     CHECKSUM,
     Frame,
@@ -38,7 +38,7 @@ from scan_ros.hardware.loadcell.parsers import (
     make_parser,
     modbus_read_request,
 )
-from scan_ros.hardware.loadcell.units import NEWTONS_PER_UNIT, Calibration, to_newtons
+from scan_ros.hardware.loadcell.units import Calibration
 
 READ_CHUNK = 4096          # bytes per read; bounds the work per ready port
 PARITIES = {'none': serial.PARITY_NONE, 'even': serial.PARITY_EVEN, 'odd': serial.PARITY_ODD}
@@ -73,7 +73,7 @@ class _Link:
     window: LinkWindow = field(default_factory=LinkWindow)
     window_start_s: float = 0.0
     problem: Problem | None = None
-    frame_clock_s: float = 0.0            # when the last frame was complete, on the wire
+    clock: WireClock | None = None        # continuous formats: when frames were complete
     # modbus polling
     next_index: int = 0
     waiting: _Channel | None = None
@@ -90,6 +90,8 @@ class SerialTensionSensor(TensionSensor):
         self._lock = threading.Lock()
         fmt = RegisterFormat(config.modbus_value_type, config.modbus_word_order,
                              config.modbus_decimals)
+        # one character on the wire: start bit, 8 data bits, parity, stop bits
+        self._char_s = (9 + (config.parity != 'none') + config.stop_bits) / config.baud
         self._channels: dict[str, _Channel] = {}
         links: dict[str, _Link] = {}
         for i, name in enumerate(config.channels):
@@ -103,11 +105,11 @@ class SerialTensionSensor(TensionSensor):
             path = config.port_of(i)
             if path not in links:
                 links[path] = _Link(path, [], make_parser(config.format, config.checksum, fmt))
+                if not config.modbus:
+                    links[path].clock = WireClock(self._char_s)
             links[path].channels.append(channel)
         self._links = list(links.values())
         self._link_of = {ch.name: link for link in self._links for ch in link.channels}
-        # one character on the wire: start bit, 8 data bits, parity, stop bits
-        self._char_s = (9 + (config.parity != 'none') + config.stop_bits) / config.baud
         # Modbus RTU: at least 3.5 character times of silence between frames
         self._gap_s = max(3.5 * 11.0 / config.baud, 0.00175)
         # a port without a single reading for this long gets its likely cause diagnosed
@@ -348,17 +350,9 @@ class SerialTensionSensor(TensionSensor):
     def _offer(self, link: _Link, ch: _Channel, frame: Frame, now: float,
                stamp: float) -> TensionReading | None:
         """The frame's reading, or None when the gate keeps it back (counted)."""
-        unit = frame.unit or self.config.unit
-        force = frame.value if frame.overload else to_newtons(frame.value, unit)
+        force, resolution = frame_force(frame, self.config.unit)
         ch.stats.frames += 1
-        if self.config.modbus:
-            t = now
-        else:
-            # frames that arrive together were sent one after the other on the wire
-            t = max(now, link.frame_clock_s + frame.size * self._char_s)
-            link.frame_clock_s = t
-        resolution = 0.0 if frame.decimals is None \
-            else NEWTONS_PER_UNIT[unit] * 10.0 ** -frame.decimals
+        t = now if link.clock is None else link.clock.stamp(frame.size, now)
         if not ch.gate.offer(frame, force, t, resolution):
             ch.stats.rejected = ch.gate.rejected + ch.gate.held
             if ch.gate.reason:
@@ -397,7 +391,8 @@ class SerialTensionSensor(TensionSensor):
         link.window = LinkWindow()
         link.window_start_s = now
         link.problem = None
-        link.frame_clock_s = 0.0
+        if link.clock is not None:
+            link.clock.reset()
         for ch in link.channels:
             ch.gate.reset()
             ch.silence_from_s = now
