@@ -109,8 +109,11 @@ def test_overload_agrees_only_with_overload_of_the_same_sign():
 def test_changes_mode_publishes_only_a_value_sent_twice():
     check = JumpCheck(max_rate_n_s=100.0, confirm='changes')
     results = [check.check(v, 0.01 * i, 0.01) for i, v in
-               enumerate([1.00, 1.00, 1.01, 1.01, 1.05, 1.01, 1.01])]
-    assert results == [False, True, False, True, False, False, True]
+               enumerate([1.00, 1.00, 1.01, 1.01, 1.05, 1.01, 1.01, 9.0, 9.0, 9.1, 9.1])]
+    # a value sent twice is a candidate; candidates follow the jump rule: the first one,
+    # and one that jumps (9.0), wait for the next to agree
+    assert results == [False, False, False, True, False, False, True,
+                       False, False, False, True]
     with pytest.raises(ValueError, match='confirm'):
         JumpCheck(1.0, confirm='sometimes')
 

@@ -25,6 +25,7 @@ from scan_ros.hardware.loadcell.parsers import (
     make_parser,
     modbus_crc16,
     modbus_read_request,
+    with_crc,
     xor_checksum,
 )
 from scan_ros.hardware.loadcell.units import (
@@ -368,3 +369,62 @@ def test_make_parser_names():
     assert isinstance(make_parser('modbus_rtu'), ModbusReplyParser)
     with pytest.raises(ValueError, match='unknown load-cell format'):
         make_parser('morse')
+
+
+# ---- overload, format by format (issue 9, item 6) -----------------------------------------
+
+def test_a12e_overload_frame_is_overload():
+    body = b'WG     OLkg'                   # blanks and OL in the weight field, A12E manual
+    line = body + f'{xor_checksum(body):02X}'.encode() + b'\r\n'
+    (frame,) = AsciiLineParser('xor_hex').feed(line)
+    assert frame.overload and frame.value == math.inf and frame.unit == 'kg'
+    assert frame.net is False
+    (net,) = AsciiLineParser('xor_hex').feed(encode_ascii_line(0.0, 'kg', 3, style='a12e',
+                                                               net=True, overload=True))
+    assert net.overload and net.net is True
+    assert encode_ascii_line(0.0, 'kg', 3, style='a12e', overload=True).startswith(body)
+
+
+@pytest.mark.parametrize('line, value', [
+    (b'OL,GS,+       ', math.inf), (b'OL,NT,-       ', -math.inf),     # Selleton / Kern
+    (b'OL', math.inf), (b'-OL', -math.inf), (b'OL kg', math.inf),     # plain displays
+    (b'OL,GS,+  5.00kg', math.inf),             # the status word says it, whatever follows
+])
+def test_ascii_overload_lines(line, value):
+    (frame,) = AsciiLineParser().feed(line + b'\r\n')
+    assert frame.overload and frame.value == value
+
+
+@pytest.mark.parametrize('line', [b'OLD 1.0', b'GOAL', b'ST,GS,+  5.00kg', b'xOL'])
+def test_text_with_ol_in_it_is_not_an_overload(line):
+    out = AsciiLineParser().feed(line + b'\r\n')
+    assert not any(isinstance(e, Frame) and e.overload for e in out)
+
+
+def test_xk3190_formats_have_no_overload_frame_and_reject_letters():
+    assert errors(Xk3190EqualsParser(True).feed(b'=LO.----0='))
+    assert errors(Xk3190EqualsParser(False).feed(b'=0---OL--='))
+    body = b'+  OL  3'
+    frame = b'\x02' + body + f'{xor_checksum(body):02X}'.encode() + b'\x03'
+    assert errors(Xk3190StxParser().feed(frame), MALFORMED)
+
+
+@pytest.mark.parametrize('fmt, data, value', [
+    (RegisterFormat('float32', 'ABCD'), b'\x7f\x80\x00\x00', math.inf),
+    (RegisterFormat('float32', 'CDAB'), b'\x00\x00\xff\x80', -math.inf),
+    (RegisterFormat('int32', 'ABCD', 2), b'\x7f\xff\xff\xff', math.inf),
+    (RegisterFormat('int32', 'CDAB', 2), b'\x00\x00\x80\x00', -math.inf),
+])
+def test_modbus_overload_is_infinite_or_int32_limit(fmt, data, value):
+    p = ModbusReplyParser(fmt)
+    p.expect(1, 3)
+    (frame,) = p.feed(with_crc(b'\x01\x03\x04' + data))
+    assert frame.overload and frame.value == value
+    assert fmt.encode(value) == data                 # the emulator saturates the same way
+
+
+def test_modbus_nan_is_malformed():
+    p = ModbusReplyParser(RegisterFormat('float32', 'ABCD'))
+    p.expect(1, 3)
+    (err,) = p.feed(with_crc(b'\x01\x03\x04\x7f\xc0\x00\x00'))
+    assert err.kind == MALFORMED and 'NaN' in err.message

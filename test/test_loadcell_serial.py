@@ -307,3 +307,35 @@ def test_config_errors_are_one_line(kwargs, message):
     with pytest.raises(ConfigError, match=message) as info:
         SerialTensionSensor(SerialTensionConfig(**kwargs))
     assert '\n' not in str(info.value)
+
+
+@pytest.mark.parametrize('display, reads', [
+    (dict(fmt='ascii_line'), math.inf),
+    (dict(fmt='ascii_line', ascii_style='a12e'), math.inf),
+    (dict(fmt='ascii_line', ascii_style='plain'), math.inf),
+    (dict(fmt='modbus_rtu', register_format=RegisterFormat('float32', 'ABCD')), math.inf),
+    (dict(fmt='modbus_rtu', register_format=RegisterFormat('int32', 'CDAB', 2)), math.inf),
+    (dict(fmt='xk3190_stx'), None),            # no overload frame documented: silence
+    (dict(fmt='xk3190_eq_reversed'), None),
+], ids=lambda d: d.get('ascii_style', d.get('fmt')) if isinstance(d, dict) else str(d))
+def test_overload_per_format_end_to_end(display, reads, source, emulators, sensors):
+    display = dict(display)
+    fmt = display.pop('fmt')
+    modbus = fmt == 'modbus_rtu'
+    kwargs = dict(slaves={1: {0: 'cable_a'}}) if modbus else dict(channel='cable_a')
+    emu = emulators(source, fmt=fmt, rate_hz=100.0, overload_n=2.0, **kwargs, **display)
+    rf = display.get('register_format', RegisterFormat())
+    sensor = sensors(channels=['cable_a'], ports=[emu.path], format=fmt, scale=[1.0],
+                     offset_n=[0.0], modbus_slave_ids=[1], modbus_registers=[0],
+                     modbus_value_type=rf.value_type, modbus_word_order=rf.word_order,
+                     checksum='xor_hex' if display.get('ascii_style') == 'a12e' else 'none',
+                     poll_hz=50.0)
+    sensor.open()
+    readings = collect(sensor, timeout_s=1.3, until=None if reads is None
+                       else count_of('cable_a', 3))
+    if reads is None:
+        assert readings == []
+        assert 'no bytes' in sensor.channel_status('cable_a')['problem']
+    else:
+        assert len(readings) >= 3 and all(r.tension_n == reads for r in readings)
+        assert sensor.channel_status('cable_a')['last_error'] == 'display reports overload'

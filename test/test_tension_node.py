@@ -329,3 +329,57 @@ def test_node_starts_from_real_rig_file_without_the_hardware():
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+# ---- bench mistakes (issue 9, item 7) -------------------------------------------------------
+
+def test_wrong_format_gives_one_line_and_diagnostics_while_running(ros_context, spin, tmp_path):
+    source = SettableTensionSource({'cable_a': 1.0})
+    display = LoadCellEmulator(source, 'cable_a', fmt='ascii_line', rate_hz=50.0,
+                               link_path=str(tmp_path / 'display')).start()
+    params = tmp_path / 'rig.yaml'
+    params.write_text(f"""/**/tension_node:
+  ros__parameters:
+    channels: [cable_a]
+    ports: ['{display.path}']
+    format: xk3190_stx
+    scale: [1.0]
+    offset_n: [0.0]
+    diagnostics_period_s: 0.2
+""")
+    proc = _start_node(params)
+    executor = SingleThreadedExecutor(context=ros_context)
+    probe = Probe(ros_context, executor)
+    try:
+        assert spin(executor, lambda: probe.status('cable_a') is not None
+                    and probe.status('cable_a').level == DiagnosticStatus.ERROR, 20.0), \
+            proc.poll()
+        message = probe.status('cable_a').message
+        assert 'bytes arriving, none parse as xk3190_stx: wrong format or baud?' in message
+        assert kv(probe.status('cable_a'))['problem'] == message
+        time.sleep(2.5)                        # more windows with the same cause
+        assert proc.poll() is None             # the node keeps running
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+        probe.node.destroy_node()
+        executor.shutdown()
+        display.stop()
+    lines = [line for line in err.splitlines() if 'none parse as' in line]
+    assert len(lines) == 1, err                # one line, not one per second
+    assert 'cable_a' in lines[0] and 'Traceback' not in err
+
+
+def test_same_port_for_both_channels_is_refused_at_start(tmp_path):
+    params = tmp_path / 'twice.yaml'
+    params.write_text('/**/tension_node:\n  ros__parameters:\n'
+                      '    ports: [/dev/ttyUSB1, /dev/ttyUSB1]\n')
+    proc = _start_node(params)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and 'given for both cable_a and cable_b' in lines[0], err

@@ -6,6 +6,9 @@ one or several slaves on the same pty (an RS-485 bus). The value comes from a
 the virtual bench. Faults for tests: raw bytes, garbage, bad checksums, truncated
 frames, floods, silent slaves, and unplugging (the pty closes, the stable path vanishes)
 and plugging back in (a new pty behind the same stable path, like /dev/serial/by-id).
+Overload (a tension beyond ``overload_n``) looks as each format's manual says (see
+:mod:`.parsers`); the XK3190 formats 0, 1 and 2 have none documented, so the emulated
+display sends nothing while overloaded.
 
 With ``baud`` set the display has a baud rate of its own: frames take their time on the
 wire (the frame rate is capped by what the baud rate carries), and when the driver opens
@@ -406,7 +409,7 @@ class LoadCellEmulator:
             chunk = self._rng.randbytes(1024)
         else:
             frame = self._frame(time.monotonic())
-            chunk = frame * max(1, 1024 // len(frame))
+            chunk = frame * max(1, 1024 // max(1, len(frame)))
         try:
             select.select([], [self._pty.master_fd], [], 0.01)
         except (OSError, ValueError):
@@ -428,6 +431,8 @@ class LoadCellEmulator:
         else:
             value, overload = self._held = self._display_value(self.channel, now)
             self._repeats_left = self.repeat - 1
+        if overload and self.fmt != 'ascii_line':
+            return b''      # no overload frame is documented for XK3190 formats 0, 1, 2
         corrupt = self._corrupt.pop(0) if self._corrupt else None
         if self.fmt == 'ascii_line':
             frame = encode_ascii_line(value, self.unit_text, self.decimals,

@@ -142,14 +142,16 @@ def _agree(a: float, b: float, bound: float) -> bool:
 class JumpCheck:
     """Readings [N] that move no faster than the cable can (see the module docstring).
 
-    A frame *agrees* with the frame before it when it lies within what the cable can move
-    in the time between them (``confirm='jumps'``), or equals it within half a count
-    (``'changes'``). While frames agree, each is published as it comes. A frame that does
-    not agree is held, and after it publishing resumes only once ``after_jump`` frames in
-    a row have agreed (two by default: a real step costs two frames, while a damaged frame
-    is never published, nor is one damaged the same way twice in a row). In ``'changes'``
-    mode one equal frame is enough: two equal frames are already the confirmation; an
-    overload needs one second overload frame too.
+    A frame *agrees* with the one before it when it lies within what the cable can move
+    in the time between them. While frames agree, each is published as it comes. A frame
+    that does not agree is held, and after it publishing resumes only once ``after_jump``
+    frames in a row have agreed (two by default: a real step costs two frames, while a
+    damaged frame is never published, nor is one damaged the same way twice in a row).
+    An overload needs one second overload frame.
+
+    With ``confirm='changes'`` only a value that came twice in a row (equal within half
+    a count) is a candidate at all, and the same rule applies to those values, with one
+    agreeing value enough after a jump.
     """
 
     def __init__(self, max_rate_n_s: float, confirm: str = 'jumps',
@@ -172,14 +174,15 @@ class JumpCheck:
     def reset(self) -> None:
         """No reference any more: the next reading needs others to confirm it."""
         self._previous: tuple[float, float] | None = None     # the last frame (force, time)
+        self._reference: tuple[float, float] | None = None    # the last candidate
         self._published = False
         self.restart()
 
     def restart(self) -> None:
         """Frames were lost since the last one: publish again only after ``after_jump``
-        frames in a row agree (over a gap the jump bound proves little)."""
-        self._streak = 0          # frames in a row that agreed, since one did not
-        self._steady = False      # the last frame was published
+        candidates in a row agree (over a gap the jump bound proves little)."""
+        self._streak = 0          # candidates in a row that agreed, since one did not
+        self._steady = False      # the last candidate was published
 
     def bound_n(self, dt_s: float, resolution_n: float) -> float:
         """How far the tension can move in ``dt_s`` [N]."""
@@ -189,16 +192,15 @@ class JumpCheck:
         """True when the reading ``force_n`` at ``t_s`` may be published."""
         if math.isnan(force_n):
             return False
-        previous, self._previous = self._previous, (force_n, t_s)
-        if previous is None:
-            agrees = False
-        elif self.confirm == 'changes':
-            agrees = _agree(force_n, previous[0], 0.5 * resolution_n)
-        else:
-            agrees = _agree(force_n, previous[0],
-                            self.bound_n(t_s - previous[1], resolution_n))
+        if self.confirm == 'changes':
+            previous, self._previous = self._previous, (force_n, t_s)
+            if previous is None or not _agree(force_n, previous[0], 0.5 * resolution_n):
+                return False
+        reference, self._reference = self._reference, (force_n, t_s)
+        agrees = reference is not None and _agree(
+            force_n, reference[0], self.bound_n(t_s - reference[1], resolution_n))
         if not agrees:
-            self._streak, self._steady = 0, False
+            self.restart()
             return False
         self._streak += 1
         # overload confirmed by a second overload frame is published at once: a false

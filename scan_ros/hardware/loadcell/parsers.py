@@ -240,6 +240,10 @@ class AsciiLineParser(FrameParser):
             unit = canonical_unit(unit_text)
             if unit is None:
                 return self._bad(f'unknown unit {unit_text!r} in {_printable(raw)}')
+        if 'OL' in status.upper():            # the display says overload, whatever it shows
+            self.frames += 1
+            return Frame(-math.inf if sign == '-' else math.inf, unit, False, flags[1], True,
+                         '', None, len(raw) + 1)
         value = float(num)
         if sign == '-':
             value = -value
