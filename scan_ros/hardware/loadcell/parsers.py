@@ -5,7 +5,8 @@ frames at once) and returns what those bytes completed: :class:`Frame` objects a
 :class:`FrameError` objects. It never raises on input and keeps its buffer bounded, so
 garbage, truncated frames and floods cost a counter, not a crash. A frame that parses is
 not yet a reading: :mod:`.gate` checks it against the template the display has been
-sending and against how fast the cable can move. Formats, and what overload looks like:
+sending and against how fast the cable can move. Formats (the indicator families they
+come from: docs/devices.md), and what overload looks like:
 
 ``ascii_line``
     One reading per CR/LF-terminated line: optional status words (``ST``/``US``/``OL``,
