@@ -5,9 +5,9 @@
   ros__parameters:
     backend: serial
     channels: [cable_a, cable_b]
-    # The AT8300 display's protocol is undocumented: sniff the port first
-    # (stty -F /dev/ttyUSB1 9600 raw; xxd /dev/ttyUSB1) and set format, unit and baud to
-    # what it sends. Silence means a polled display: try format modbus_rtu.
+    # The AT8300 display's protocol is undocumented: run tension_probe --port /dev/ttyUSB1
+    # (each display's port) and copy the block it prints: format, baud, parity, unit,
+    # checksum (modbus_* for a polled display).
     ports: [/dev/ttyUSB1, /dev/ttyUSB2]   # better: /dev/serial/by-id/usb-...-if00-port0
     baud: 9600
     parity: none
@@ -25,6 +25,9 @@
     modbus_decimals: 2
     poll_hz: 20.0
     response_timeout_s: 0.1
+    template_frames: 10      # frames in a row before a frame layout is trusted
+    max_rate_n_s: 200.0      # servo speed x spool radius x cable stiffness, with margin
+    confirm: jumps           # changes: only for a display that sends each value twice
     frame_timeout_s: 1.0
     reconnect_min_s: 0.5
     reconnect_max_s: 5.0

@@ -116,7 +116,7 @@ def test_injector_damages_bytes_only():
     flips = FaultInjector('bit_flips', display, rng, rate=1.0)
     damaged = flips.damage(0, frame)
     assert len(damaged) == len(frame)
-    assert sum(bin(a ^ b).count('1') for a, b in zip(damaged, frame)) == 1
+    assert sum(bin(a ^ b).count('1') for a, b in zip(damaged, frame, strict=True)) == 1
     with pytest.raises(ValueError):
         FaultInjector('gremlins', display, rng)
 

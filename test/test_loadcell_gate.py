@@ -1,4 +1,4 @@
-"""The two rules that decide which parsed frames become readings (scan_ros/hardware/loadcell/gate.py)."""
+"""The two rules that decide which parsed frames become readings (loadcell/gate.py)."""
 
 from __future__ import annotations
 

@@ -349,3 +349,10 @@ def _same(a: float, b: float, tolerance: float) -> bool:
     if math.isinf(a) or math.isinf(b):
         return a == b
     return abs(a - b) <= tolerance
+
+
+def run_case(case: tuple[Display, str, int, int, dict]) -> FaultRun:
+    """:func:`run_faults` on one ``(display, kind, frames, seed, options)`` tuple (for a
+    process pool)."""
+    display, kind, frames, seed, options = case
+    return run_faults(display, kind, frames, seed, **options)

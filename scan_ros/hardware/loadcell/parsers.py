@@ -479,6 +479,17 @@ _EXCEPTIONS = {1: 'illegal function', 2: 'illegal data address', 3: 'illegal dat
 INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1
 
 
+def reorder_words(data: bytes, order: str) -> bytes:
+    """Four register bytes in wire ``order`` <-> ABCD (each order is its own inverse)."""
+    if order == 'ABCD':
+        return data
+    if order == 'CDAB':
+        return data[2:4] + data[0:2]
+    if order == 'BADC':
+        return bytes((data[1], data[0], data[3], data[2]))
+    return data[::-1]
+
+
 @dataclass(frozen=True)
 class RegisterFormat:
     """How a value sits in a register pair: int32 scaled by ``decimals`` or float32,
@@ -495,15 +506,7 @@ class RegisterFormat:
             raise ValueError(f'unknown Modbus word order {self.word_order!r}')
 
     def _reorder(self, data: bytes) -> bytes:
-        """Wire order <-> ABCD; every supported order is its own inverse."""
-        order = self.word_order
-        if order == 'ABCD':
-            return data
-        if order == 'CDAB':
-            return data[2:4] + data[0:2]
-        if order == 'BADC':
-            return bytes((data[1], data[0], data[3], data[2]))
-        return data[::-1]
+        return reorder_words(data, self.word_order)
 
     def decode(self, data: bytes) -> float:
         """The value in four register bytes as they came off the wire.
@@ -547,7 +550,7 @@ class ModbusReplyParser(FrameParser):
         self._echo = b''
         self._stray_reported = False
         self.replies = 0          # replies with a valid CRC: values and exceptions
-
+        self.last_reply = b''     # the last of them, as it came
     @property
     def waiting(self) -> bool:
         """A request is outstanding and its reply not complete."""
@@ -632,6 +635,7 @@ class ModbusReplyParser(FrameParser):
             out.append(self._bad_checksum(f'CRC error in reply from slave {slave}'))
             return out + (self._stray(rest) if rest else [])
         self.replies += 1
+        self.last_reply = frame
         if got != function:
             code = frame[2]
             out.append(self._bad(f'slave {slave} exception {code} '

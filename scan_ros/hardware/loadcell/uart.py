@@ -52,7 +52,7 @@ class UartLine:
     @property
     def busy(self) -> bool:
         """Characters are on the line that the receiver has not finished with."""
-        return bool(self._starts)
+        return self._search_s < self.free_at_s and bool(self._starts)
 
     def send(self, data: bytes, at_s: float) -> float:
         """Put ``data`` on the line from ``at_s`` on (or when the line is free); returns
