@@ -9,20 +9,24 @@ parses. Two rules, each a small class with its own tests, stop those frames:
     width, decimals, unit or none): :attr:`Frame.shape <.parsers.Frame.shape>`. A shape is
     *learned* once ``frames_to_learn`` frames in a row carry it; frames of any other shape
     are rejected. A few shapes are kept (a display whose field grows with the number, or
-    one without a ``+`` sign, has several), so a real change of layout costs
-    ``frames_to_learn`` frames once, a damaged frame is never taken.
+    one without a ``+`` sign, has several) and forgotten when they stop coming, so a real
+    change of layout costs ``frames_to_learn`` frames, a damaged frame is never taken.
 :class:`JumpCheck`
     The tension can change between two frames only as fast as the servo can pull the
     cable: ``max_rate_n_s`` (servo speed × spool radius × cable stiffness) times the time
-    between the frames, plus two counts of the display. A frame that jumps further from
-    the last published reading waits for the next frame to confirm it (a real step,
-    e.g. the cable slipping, costs one frame; a damaged frame is dropped). With
-    ``confirm='changes'`` every new value waits for a second frame with the same value,
-    which also catches a flipped bit that turned one digit into another (undetectable
-    otherwise without a checksum), for displays that send each reading at least twice.
+    between the frames, plus two counts of the display. A frame is published when it
+    agrees with the frame before it; after one that does not, two frames in a row must
+    agree again (a real step, e.g. the cable slipping, costs two frames; a damaged frame,
+    or one damaged the same way twice, is dropped). With ``confirm='changes'`` only a
+    value that came twice in a row is a candidate, which also catches a flipped bit that
+    turned one digit into another (undetectable otherwise without a checksum), for
+    displays that send each reading at least twice.
 
-Overload frames skip the template (they have a layout of their own) but not the jump
-check: overload is a jump to infinity, confirmed by a second overload frame.
+:class:`ReadingGate` applies both per channel and counts what it kept back. Overload
+frames skip the template (they have a layout of their own) but not the jump check:
+overload is a jump to infinity, confirmed by a second overload frame. More than one lost
+frame in a row (malformed or rejected) restarts the confirmation: across a gap the jump
+bound proves little.
 """
 
 from __future__ import annotations
