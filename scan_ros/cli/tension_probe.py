@@ -179,7 +179,7 @@ def listen(port: serial.Serial, baud: int, seconds: float) -> Listen:
             time.sleep(0.01)
         if now >= next_check:
             next_check = now + 0.1
-            if len(chunks) >= 32 and text_fraction(bytes(chunks)) < GARBAGE:
+            if len(chunks) >= 48 and text_fraction(bytes(chunks[-48:])) < GARBAGE:
                 break
             if now - start >= 0.5:
                 fit = best_fit(fit_all(bytes(chunks)))[0]

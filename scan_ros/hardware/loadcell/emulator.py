@@ -15,7 +15,10 @@ wire (the frame rate is capped by what the baud rate carries), and when the driv
 the port at another rate (read from the pty's settings, which the driver's
 ``tcsetattr`` changes) the bytes are resampled bit by bit as a UART at the driver's rate
 would receive them (:mod:`.uart`), in both directions. A pty carries no parity setting,
-so only the baud rate is emulated this way.
+so only the baud rate is emulated this way. Between frames the line idles for at least one
+character time, as a display's firmware does while it makes the next frame: on a perfectly
+periodic stream without any idle a receiver that started mid-character could stay out of
+step for good.
 
 All pty I/O happens on the emulator's own thread; the public methods hand it work.
 """
@@ -319,8 +322,10 @@ class LoadCellEmulator:
                 if self._pty is not None:
                     self._send(self._frame(now), now)
                 next_frame = max(next_frame + period, now - period)
-                if self._line is not None:      # the wire carries one frame at a time
-                    next_frame = max(next_frame, self._line.free_at_s)
+                if self._line is not None:      # the wire carries one frame at a time,
+                    # and a display's firmware leaves a character of idle between frames
+                    # (a receiver that started mid-character finds its step again there)
+                    next_frame = max(next_frame, self._line.free_at_s + self._line.char_s)
             wait = max(0.0, next_frame - time.monotonic()) if streaming else 0.2
             if self._line is not None and self._line.busy:
                 self._deliver(time.monotonic())
