@@ -379,7 +379,12 @@ def test_same_port_for_both_channels_is_refused_at_start(tmp_path):
     params.write_text('/**/tension_node:\n  ros__parameters:\n'
                       '    ports: [/dev/ttyUSB1, /dev/ttyUSB1]\n')
     proc = _start_node(params)
-    _, err = proc.communicate(timeout=30)
+    try:
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:                # a node that started after all
+            proc.kill()
+            proc.communicate()
     assert proc.returncode == 2, err
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and 'given for both cable_a and cable_b' in lines[0], err
