@@ -10,7 +10,9 @@ DEFAULT_NAMESPACE = 'scan'
 
 # frames
 BASE_FRAME = 'scan_base'  # manipulator base; z along the straight manipulator, x = bend of cable a
-CAMERA_FRAME = 'scan_camera_optical'
+CAMERA_FRAME = 'scan_camera_optical'  # camera_node's /tf_static child of scan_base (calibration)
+TIP_FRAME = 'scan_tip'    # the URDF's tip link (robot_state_publisher from model/joint_states)
+TF_STATIC = '/tf_static'  # tf2_msgs/TFMessage, transient local
 
 # cables: the model's and every node's channel names (cable a bends toward +x, b toward -x)
 CABLE_NAMES = ('cable_a', 'cable_b')
@@ -36,6 +38,7 @@ MODEL_FRAMES = 'model/joint_frames'       # geometry_msgs/PoseArray
 MODEL_PATH = 'model/backbone'             # nav_msgs/Path
 MODEL_MARKERS = 'model/markers'           # visualization_msgs/MarkerArray
 MODEL_JOINT_ANGLES = 'model/joint_angles'  # sensor_msgs/JointState, position = angle [rad]
+MODEL_JOINT_STATES = 'model/joint_states'  # sensor_msgs/JointState of the URDF's joints
 MODEL_STRAIN = 'model/peak_strain'        # std_msgs/Float64MultiArray, one per joint [-]
 MODEL_TIP_WRENCH = 'model/tip_wrench'     # geometry_msgs/WrenchStamped (input), base frame
 

@@ -16,18 +16,21 @@ from visualization_msgs.msg import MarkerArray
 
 from scan_ros import names
 from scan_ros.config import config_path
+from scan_ros.model.urdf import joint_names
 from scan_ros.nodes.model_node import ModelNode
 
 
 class Probe(Node):
     def __init__(self, context):
         super().__init__('probe', namespace=names.DEFAULT_NAMESPACE, context=context)
-        self.got = {k: [] for k in ('tip', 'frames', 'path', 'markers', 'angles', 'strain', 'diag')}
+        self.got = {k: [] for k in ('tip', 'frames', 'path', 'markers', 'angles', 'states',
+                                    'strain', 'diag')}
         for key, kind, topic in (('tip', PointStamped, names.MODEL_TIP),
                                  ('frames', PoseArray, names.MODEL_FRAMES),
                                  ('path', Path, names.MODEL_PATH),
                                  ('markers', MarkerArray, names.MODEL_MARKERS),
                                  ('angles', JointState, names.MODEL_JOINT_ANGLES),
+                                 ('states', JointState, names.MODEL_JOINT_STATES),
                                  ('strain', Float64MultiArray, names.MODEL_STRAIN),
                                  ('diag', DiagnosticArray, names.DIAGNOSTICS)):
             self.create_subscription(kind, topic, self.got[key].append, 10)
@@ -74,6 +77,13 @@ def test_publishes_shape_for_each_sample(ros_context, spin):
     angles = probe.got['angles'][-1]
     assert abs(math.degrees(sum(angles.position)) - 172) < 10
     assert len(probe.got['strain'][-1].data) == 19
+    # the URDF's joint states: shifts and bend of every joint, the bends as joint_angles
+    assert spin(ex, lambda: probe.got['states'], 2.0)
+    states = probe.got['states'][-1]
+    assert list(states.name) == joint_names(19) and states.header.frame_id == names.BASE_FRAME
+    bends = dict(zip(states.name, states.position, strict=True))
+    assert [bends[name] for name in angles.name] == pytest.approx(list(angles.position))
+    assert 0 < max(abs(bends[f'joint_{j:02d}_shift_x']) for j in range(1, 20)) < 1e-3
     # the last pose is the tip, oriented by the total bending angle about y
     q = frames.poses[-1].orientation
     assert 2 * math.atan2(q.y, q.w) == pytest.approx(sum(angles.position), abs=1e-9)

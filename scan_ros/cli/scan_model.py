@@ -1,4 +1,5 @@
-"""scan_model: the static model from the command line (predict, sweep, compare, calibrate).
+"""scan_model: the static model from the command line (predict, sweep, compare, calibrate,
+urdf).
 
 Every error is one line on stderr and a non-zero exit status (2 for bad input, 3 for a
 solve or fit that failed); no tracebacks.
@@ -18,6 +19,7 @@ from scan_ros.cli.arguments import number
 from scan_ros.config import ConfigError
 from scan_ros.model import ScanModel, Shape, SolveError, load_parameters
 from scan_ros.model.calibration import CalibrationError, calibrate, read_samples_csv
+from scan_ros.model.urdf import joint_state_record, urdf_xml
 
 
 class UsageError(ValueError):
@@ -43,6 +45,7 @@ def shape_record(shape: Shape) -> dict:
         'peak_strain': float(shape.max_peak_strain),
         'joint_peak_strain': shape.peak_strain.tolist(),
         'cable_lengths_m': shape.cable_lengths_m.tolist(),
+        'joint_states': joint_state_record(shape),   # the URDF's joints (scan_model urdf)
     }
 
 
@@ -94,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument('--fit-radius', action='store_true', help='also fit the cable radius')
     ca.add_argument('--params', default=argparse.SUPPRESS, help='model YAML')
     ca.add_argument('--json', action='store_true')
+
+    ur = sub.add_parser('urdf', help='print the manipulator as a URDF')
+    ur.add_argument('--params', default=argparse.SUPPRESS, help='model YAML')
     return parser
 
 
@@ -218,6 +224,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             cmd_sweep(ScanModel(params), args)
         elif args.command == 'compare':
             cmd_compare(params, args)
+        elif args.command == 'urdf':
+            print(urdf_xml(params, args.params or 'config/scan_manipulator.yaml'), end='')
         else:
             cmd_calibrate(params, args)
     except (UsageError, ConfigError, CalibrationError) as exc:

@@ -2,7 +2,8 @@
 
 For every new tension sample (at most ``max_rate_hz``) it solves the model, warm-started
 from the previous solution, and publishes the predicted joint frames, backbone, markers,
-tip, joint angles and peak strain. A failed solve is reported at ERROR on /diagnostics and
+tip, joint angles, the URDF's joint states (model/joint_states, for robot_state_publisher)
+and peak strain. A failed solve is reported at ERROR on /diagnostics and
 the node keeps running; predicted strain near the limit is WARN, past it ERROR.
 """
 
@@ -25,6 +26,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from scan_ros import names
 from scan_ros.config import setting
 from scan_ros.model import ScanModel, Shape, SolveError, load_parameters
+from scan_ros.model.urdf import joint_names, joint_positions
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.parameters import declare_config
 from scan_ros.nodes.runner import run_node
@@ -99,6 +101,8 @@ class ModelNode(Node):
         self.pub_path = self.create_publisher(Path, names.MODEL_PATH, 10)
         self.pub_markers = self.create_publisher(MarkerArray, names.MODEL_MARKERS, 10)
         self.pub_angles = self.create_publisher(JointState, names.MODEL_JOINT_ANGLES, 10)
+        self.pub_joint_states = self.create_publisher(JointState, names.MODEL_JOINT_STATES, 10)
+        self._urdf_joints = joint_names(self.model.n)
         self.pub_strain = self.create_publisher(Float64MultiArray, names.MODEL_STRAIN, 10)
         self.diagnostics = diag.DiagnosticsPublisher(self)
         self.create_timer(1.0 / self.config.max_rate_hz, self._solve_pending)
@@ -176,6 +180,9 @@ class ModelNode(Node):
                             position=[float(v) for v in shape.joint_angles_rad])
         angles.header = frames.header
         self.pub_angles.publish(angles)
+        states = JointState(name=self._urdf_joints, position=joint_positions(shape))
+        states.header = frames.header
+        self.pub_joint_states.publish(states)
         strain = Float64MultiArray(data=[float(v) for v in shape.peak_strain])
         strain.layout.dim = [MultiArrayDimension(label='joint', size=self.model.n, stride=1)]
         self.pub_strain.publish(strain)
