@@ -8,6 +8,11 @@ on model/tip, camera/tip_error = measured - predicted. A lost track publishes no
 says why on /diagnostics. An annotated JPEG goes to camera/debug_image/compressed only
 when ``publish_debug_image`` is true.
 
+A calibration file that cannot be read yet (the virtual bench writes its camera's
+calibration when it starts) is tried again every second. Once a calibration with the
+camera's intrinsics is loaded, the camera's pose in scan_base goes to /tf_static
+(scan_base -> scan_camera_optical), where tf2_msgs is installed.
+
 In-process use (the simulated rig): pass ``frame_source=`` (any FrameSource) or, for the
 built-in simulated camera, ``shape_source=`` (a callable returning the current Shape).
 """
@@ -24,10 +29,10 @@ from typing import Any
 import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped, PoseStamped, TransformStamped, Vector3Stamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from rclpy.time import Time
 from sensor_msgs.msg import CompressedImage, Image
 
@@ -46,8 +51,13 @@ from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.parameters import declare_config, validate_changes
 from scan_ros.nodes.runner import run_node
 from scan_ros.tracking.annotate import annotate
-from scan_ros.tracking.calibration import PlaneCalibration
+from scan_ros.tracking.calibration import PlaneCalibration, camera_pose_in_base
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig, TrackResult
+
+try:  # on the bench (apt ROS); not installable in the development environment
+    from tf2_msgs.msg import TFMessage
+except ImportError:
+    TFMessage = None
 
 
 @dataclass
@@ -67,6 +77,9 @@ class CameraNodeConfig(CameraSourceConfig, TrackerConfig, SimCameraConfig):
                                           low=0.0, high=60.0)
     no_frame_timeout_s: float = setting(2.0, 'diagnostics ERROR after this long without a '
                                         'frame [s]', low=0.1, high=600.0)
+    publish_camera_transform: bool = setting(
+        True, 'publish scan_base -> scan_camera_optical on /tf_static from the calibration '
+        '(needs its intrinsics, and tf2_msgs)', read_only=True)
 
 
 TRACKER_FIELDS = tuple(f.name for f, _ in field_info(TrackerConfig))
@@ -78,6 +91,27 @@ def _pick(cls: type, cfg: Any) -> Any:
 
 def _stamp(seconds: float):
     return Time(nanoseconds=int(round(seconds * 1e9))).to_msg()
+
+
+def camera_transform(calibration: PlaneCalibration, parent: str = names.BASE_FRAME,
+                     child: str = names.CAMERA_FRAME) -> TransformStamped | None:
+    """The camera's pose in ``parent`` as a TransformStamped (None without intrinsics)."""
+    from scipy.spatial.transform import Rotation
+
+    pose = camera_pose_in_base(calibration)
+    if pose is None:
+        return None
+    msg = TransformStamped()
+    msg.header.frame_id, msg.child_frame_id = parent, child
+    t = msg.transform.translation
+    t.x, t.y, t.z = (float(v) for v in pose[:3, 3])
+    q = msg.transform.rotation
+    q.x, q.y, q.z, q.w = (float(v) for v in Rotation.from_matrix(pose[:3, :3]).as_quat())
+    return msg
+
+
+# what tf2_ros's static broadcaster offers: late subscribers get the last transform
+STATIC_TF_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class CameraNode(Node):
@@ -92,6 +126,7 @@ class CameraNode(Node):
         self.add_post_set_parameters_callback(self._apply)
         self.problem = ''            # a configuration problem that stops tracking
         self.source = frame_source or self._make_source(shape_source)
+        self._source_failed = bool(self.problem)
         self.calibration = self._load_calibration()
         self.tracker: BackboneTracker | None = None
         self._build_tracker()
@@ -108,6 +143,16 @@ class CameraNode(Node):
             self.create_subscription(Image, names.CAMERA_IMAGE, self._on_image,
                                      qos_profile_sensor_data)
         self.diagnostics = diag.DiagnosticsPublisher(self)
+        self.pub_tf_static = None
+        self.camera_transform: TransformStamped | None = None
+        if cfg.publish_camera_transform:
+            if TFMessage is None:
+                self.get_logger().info(f'tf2_msgs is not installed: no {names.BASE_FRAME} -> '
+                                       f'{names.CAMERA_FRAME} transform on {names.TF_STATIC}')
+            else:
+                self.pub_tf_static = self.create_publisher(TFMessage, names.TF_STATIC,
+                                                           STATIC_TF_QOS)
+        self._publish_camera_transform()
 
         self._predicted: tuple[np.ndarray, float] | None = None
         self.result: TrackResult | None = None
@@ -163,6 +208,36 @@ class CameraNode(Node):
             self.tracker = None
             return
         self.tracker = BackboneTracker(self.calibration, _pick(TrackerConfig, self.config))
+
+    def _retry_calibration(self) -> None:
+        """A calibration file that could not be read at start is tried again."""
+        if self.calibration is not None or self._source_failed \
+                or not self.config.calibration_file:
+            return
+        try:
+            self.calibration = PlaneCalibration.load(self.config.calibration_file)
+        except ConfigError as exc:
+            problem = f'calibration: {exc}'
+            if problem != self.problem:
+                self.problem = problem
+                self.get_logger().error(problem)
+            return
+        self.problem = ''
+        self.get_logger().info(f'calibration {self.config.calibration_file} loaded')
+        self._build_tracker()
+        self._publish_camera_transform()
+
+    def _publish_camera_transform(self) -> None:
+        if not self.config.publish_camera_transform or self.calibration is None:
+            return
+        self.camera_transform = camera_transform(self.calibration, self.config.frame_id)
+        if self.camera_transform is None:
+            self.get_logger().info('the calibration has no camera intrinsics: no '
+                                   f'{names.CAMERA_FRAME} transform')
+            return
+        self.camera_transform.header.stamp = self.get_clock().now().to_msg()
+        if self.pub_tf_static is not None:
+            self.pub_tf_static.publish(TFMessage(transforms=[self.camera_transform]))
 
     def _validate(self, params):
         return validate_changes(CameraNodeConfig, params)
@@ -310,6 +385,7 @@ class CameraNode(Node):
         return diag.status(name, diag.WARN, f'{res.state}: {res.reason}', values=values)
 
     def _publish_diagnostics(self) -> None:
+        self._retry_calibration()
         self.diagnostics.publish([self.camera_status(), self.tracking_status()])
 
     # ------------------------------------------------------------------ cleanup

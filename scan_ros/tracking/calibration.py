@@ -10,7 +10,9 @@ known offset, when the intrinsics are calibrated too), see :func:`calibrate_chec
 or a plain two-point scale with an origin and an axis direction, see
 :func:`calibrate_two_point`. :class:`CameraModel` is the full pinhole model (intrinsics and
 the pose of ``scan_base`` in the camera frame) the simulated camera renders with; its exact
-calibration is :meth:`PlaneCalibration.from_camera_model`.
+calibration is :meth:`PlaneCalibration.from_camera_model`. A calibration that knows the
+intrinsics also fixes where the camera is: :func:`camera_pose_in_base` (published by
+camera_node as the static transform scan_base -> scan_camera_optical).
 
 Nothing here imports rclpy.
 """
@@ -226,6 +228,31 @@ class PlaneCalibration:
         return cls(width, height, h, k, dist, method=str(data.get('method', 'unknown')),
                    rms_px=float(data.get('rms_reprojection_px', 0.0)),
                    info=dict(data.get('info') or {}))
+
+
+def camera_pose_in_base(cal: PlaneCalibration) -> np.ndarray | None:
+    """The camera's optical frame in scan_base (4x4), or None without intrinsics.
+
+    The inverse homography maps the plane point (x, z, 1) to the undistorted pixel
+    K [r1 r3 t] (x, z, 1)^T up to scale, where r1, r3 are scan_base's x and z axes in the
+    optical frame and t its origin there (the plane is scan_base's y = 0). So
+    K^-1 H^-1 = s [r1 r3 t]: s from the lengths of the first two columns, its sign from
+    the plane lying in front of the camera (t_z > 0), r2 = r3 x r1, the nearest rotation
+    (SVD). Returns [R^T, -R^T t]: the camera's axes and origin in scan_base.
+    """
+    if cal.camera_matrix is None:
+        return None
+    m = np.linalg.inv(cal.camera_matrix) @ np.linalg.inv(cal.homography)
+    scale = (np.linalg.norm(m[:, 0]) + np.linalg.norm(m[:, 1])) / 2.0
+    if m[2, 2] < 0:
+        scale = -scale
+    r1, r3, t = m[:, 0] / scale, m[:, 1] / scale, m[:, 2] / scale
+    u, _, vt = np.linalg.svd(np.column_stack([r1, np.cross(r3, r1), r3]))
+    rot = u @ vt
+    pose = np.eye(4)
+    pose[:3, :3] = rot.T
+    pose[:3, 3] = -rot.T @ t
+    return pose
 
 
 def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
