@@ -3,21 +3,33 @@
 It applies ``sim/tip_wrench`` (geometry_msgs/WrenchStamped in ``scan_base``) to the rig and
 reports the world on /diagnostics (true tensions, bending, model failures). In-process it
 uses the process's shared rig (the one the ``sim`` backends drive); with ``virtual_bench``
-true it also exposes the rig's devices on pseudo-terminals, like the ``virtual_bench``
-executable, so the experiments can load the tip of a virtual bench over ROS.
+true it is the virtual bench in its own process: it exposes the rig's devices on
+pseudo-terminals, like the ``virtual_bench`` executable, publishes the simulated camera's
+frames on camera/image_raw (sensor-data QoS, as a camera driver would) and writes that
+camera's calibration for camera_node, so every node runs in its own process against it
+(config/virtual_bench.yaml, launch/scan_sim.launch.py, ``bringup --processes``).
+
+On shutdown the devices stay up until every emulated servo's torque is off (at most
+``torque_off_grace_s``): a servo_node stopping at the same moment can still switch it off.
 """
 
 from __future__ import annotations
 
+import array
 import math
 import sys
+import time
 from dataclasses import dataclass
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.time import Time
+from sensor_msgs.msg import Image
 
 from scan_ros import names
 from scan_ros.config import config_path, load_section, setting
+from scan_ros.hardware.camera.source import Frame
 from scan_ros.hardware.sim.config import load_sim_config
 from scan_ros.hardware.sim.virtual_bench import SECTION, VirtualBench, VirtualBenchConfig
 from scan_ros.hardware.sim.world import SimulatedRig, shared_rig
@@ -34,6 +46,23 @@ class SimRigNodeConfig:
                                   '(the virtual_bench devices)', read_only=True)
     max_tip_force_n: float = setting(2.0, 'tip forces above this are refused [N]',
                                      low=0.0, high=100.0)
+    publish_camera: bool = setting(True, 'with virtual_bench: publish the simulated camera\'s '
+                                   'frames on camera/image_raw', read_only=True)
+    torque_off_grace_s: float = setting(
+        3.0, 'with virtual_bench: on shutdown keep the devices up until every servo\'s torque '
+        'is off, at most this long [s]', low=0.0, high=60.0, read_only=True)
+
+
+def image_message(frame: Frame, frame_id: str = names.CAMERA_FRAME) -> Image:
+    """A sensor_msgs/Image (bgr8 or mono8) of a frame, stamped with its capture time."""
+    image = frame.image
+    msg = Image(height=image.shape[0], width=image.shape[1],
+                encoding='bgr8' if image.ndim == 3 else 'mono8',
+                step=image.shape[1] * (3 if image.ndim == 3 else 1))
+    msg.data = array.array('B', image.tobytes())     # no per-byte check in the setter
+    msg.header.stamp = Time(nanoseconds=int(round(frame.stamp_s * 1e9))).to_msg()
+    msg.header.frame_id = frame_id
+    return msg
 
 
 class SimRigNode(Node):
@@ -49,16 +78,29 @@ class SimRigNode(Node):
         self.rig = rig
         self.bench: VirtualBench | None = None
         self.ports: dict[str, str] = {}
+        self.pub_image = None
         if self.config.virtual_bench:
-            self.bench = VirtualBench(rig, load_section(VirtualBenchConfig, path, SECTION))
+            sink = None
+            if self.config.publish_camera:
+                self.pub_image = self.create_publisher(Image, names.CAMERA_IMAGE,
+                                                       qos_profile_sensor_data)
+                sink = self._publish_frame
+            self.bench = VirtualBench(rig, load_section(VirtualBenchConfig, path, SECTION),
+                                      camera_sink=sink)
             self.ports = self.bench.start()
             self.get_logger().info(f'virtual bench ports: {self.ports}')
+            if self.bench.calibration_file:
+                self.get_logger().info(f'simulated camera calibration: '
+                                       f'{self.bench.calibration_file}')
         self.wrenches = 0
         self.refused = 0
         self.last_refusal = ''
         self.create_subscription(WrenchStamped, names.SIM_TIP_WRENCH, self._on_wrench, 10)
         self.diagnostics = diag.DiagnosticsPublisher(self)
         self.create_timer(1.0, self._publish_diagnostics)
+
+    def _publish_frame(self, frame: Frame) -> None:
+        self.pub_image.publish(image_message(frame))
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         f, m = msg.wrench.force, msg.wrench.torque
@@ -96,14 +138,30 @@ class SimRigNode(Node):
                       model_solves=status.model_solves, model_failures=status.failures,
                       knots_stuck=status.stuck, wrenches=self.wrenches, refused=self.refused)
         values.update({f'port_{k}': v for k, v in self.ports.items()})
+        if self.bench is not None and self.bench.camera is not None:
+            values['camera_frames'] = self.bench.camera.sent
         self.diagnostics.publish([diag.status(self.diagnostics.name('world'), level, message,
                                               hardware_id='simulated_rig', values=values)])
 
+    def torque_on(self) -> list[int]:
+        """Ids of the rig's servos whose torque is on."""
+        return [i for i in self.rig.servo_ids if self.rig.torque_enabled(i)]
+
     def close(self) -> None:
-        """Stop the virtual-bench devices (safe to call twice)."""
-        if self.bench is not None:
-            self.bench.stop()
-            self.bench = None
+        """Stop the virtual-bench devices once the servos' torque is off (safe to call twice)."""
+        if self.bench is None:
+            return
+        deadline = time.monotonic() + self.config.torque_off_grace_s
+        while self.torque_on() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        still_on = self.torque_on()
+        if still_on:
+            self.get_logger().warning(f'servo torque still on at shutdown (ids {still_on}); '
+                                      'the virtual bench stops anyway')
+        else:
+            self.get_logger().info('every servo\'s torque is off: virtual bench stopped')
+        self.bench.stop()
+        self.bench = None
 
 
 def main(args: list[str] | None = None) -> int:

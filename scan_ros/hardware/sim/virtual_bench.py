@@ -11,9 +11,16 @@ tension_node with ``backend: serial``) run against it. It prints the port paths,
 write them to a JSON file and keep stable symlinks (``link_dir``/servo_bus, ``link_dir``/
 cable_a, ...) that survive an emulated unplug and replug.
 
+* the simulated camera: frames of the rig's shape handed to a ``camera_sink`` (under ROS,
+  sim_rig_node publishes them on camera/image_raw, as a camera driver would), and the
+  camera's exact calibration written where camera_node reads it (``camera_calibration_file``,
+  by default ``link_dir``/camera_calibration.yaml).
+
     python -m scan_ros.hardware.sim.virtual_bench --config config/sim_rig.yaml
 
 The world is read from the ``sim`` section of the file, the devices from ``virtual_bench``.
+This executable has no ROS: it exposes the ptys and writes the calibration, but publishes
+no frames (run sim_rig_node with ``virtual_bench: true`` for the whole bench over ROS).
 """
 
 from __future__ import annotations
@@ -31,17 +38,26 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from scan_ros.config import ConfigError, config_path, load_section, setting
+from scan_ros.hardware.camera.render import MARKER_BGR
+from scan_ros.hardware.camera.sim import SimCameraConfig
+from scan_ros.hardware.camera.source import Frame
 from scan_ros.hardware.interfaces import TensionSource
 from scan_ros.hardware.sim.config import load_sim_config
 from scan_ros.hardware.sim.world import SimulatedRig
 
 SECTION = 'virtual_bench'
 SERVO_PORT = 'servo_bus'
+CALIBRATION_NAME = 'camera_calibration.yaml'   # in link_dir unless camera_calibration_file
+
+FrameSink = Callable[[Frame], None]
 
 
 @dataclass
-class VirtualBenchConfig:
-    """The emulated devices of the virtual bench (``virtual_bench`` section)."""
+class VirtualBenchConfig(SimCameraConfig):
+    """The emulated devices of the virtual bench (``virtual_bench`` section).
+
+    The simulated camera is seen like camera_node's ``sim`` source (the ``sim_*`` fields).
+    """
 
     protocol: int = setting(1, 'Dynamixel protocol the servos speak (1 = MX-28 stock, 2)',
                             low=1, high=2)
@@ -55,8 +71,23 @@ class VirtualBenchConfig:
     loadcell_rate_hz: float = setting(50.0, 'frames per second of each display',
                                       low=0.1, high=2000.0)
     loadcell_unit: str = setting('kg', 'unit the displays show', choices=('kg', 'N', 'g', 'lb'))
-    link_dir: str = setting('', 'folder for stable symlinks to the ports; empty = none')
+    link_dir: str = setting('', 'folder for stable symlinks to the ports (relative: to the '
+                            'working directory); empty = none')
     ports_file: str = setting('', 'write the port paths to this JSON file; empty = none')
+    camera_width: int = setting(640, 'image width of the simulated camera [px]',
+                                low=16, high=8192)
+    camera_height: int = setting(480, 'image height of the simulated camera [px]',
+                                 low=16, high=8192)
+    camera_fps: float = setting(30.0, 'frame rate of the simulated camera [1/s]',
+                                low=0.5, high=240.0)
+    camera_marker_color: str = setting('red', 'colour of the bead drawn on the tip; none = '
+                                       'no bead', choices=('none', *MARKER_BGR))
+    camera_marker_diameter_m: float = setting(0.0035, 'diameter of the drawn tip bead [m]',
+                                              low=0.0005, high=0.02)
+    camera_calibration_file: str = setting(
+        '', 'write the simulated camera\'s exact calibration here (for camera_node\'s '
+        'calibration_file); empty = <link_dir>/camera_calibration.yaml, or none without '
+        'link_dir')
 
 
 class Device(Protocol):
@@ -106,16 +137,50 @@ def force_display(source: TensionSource, channel: str, cfg: VirtualBenchConfig,
                             link_path=link)
 
 
+class SimulatedCameraStream:
+    """The rig's simulated camera, each frame handed to ``sink`` from a capture thread."""
+
+    def __init__(self, rig: SimulatedRig, cfg: VirtualBenchConfig, sink: FrameSink) -> None:
+        from scan_ros.hardware.camera.sim import SimulatedCamera, sim_camera_model, sim_style
+        from scan_ros.hardware.camera.source import FrameGrabber
+
+        self.model = sim_camera_model(cfg.camera_width, cfg.camera_height, cfg)
+        diameter = 2 * max(t.outer_radius_m for t in rig.model.params.tubes)
+        style = sim_style(cfg, cfg.camera_marker_color, diameter, cfg.camera_marker_diameter_m)
+        self.camera = SimulatedCamera(rig.shape, self.model, style, cfg.camera_fps, cfg.sim_seed)
+        self._sink = sink
+        self.grabber = FrameGrabber(self.camera, on_frame=self._hand_on)
+        self.sent = 0
+
+    def _hand_on(self) -> None:
+        frame = self.grabber.take()
+        if frame is not None:
+            self._sink(frame)
+            self.sent += 1
+
+    def start(self) -> None:
+        self.grabber.start()
+
+    def stop(self) -> None:
+        self.grabber.stop()
+
+
 class VirtualBench:
-    """The rig's emulated devices; :meth:`start` returns {port name: path}."""
+    """The rig's emulated devices; :meth:`start` returns {port name: path}.
+
+    With a ``camera_sink`` the simulated camera streams frames to it while the bench runs.
+    """
 
     def __init__(self, rig: SimulatedRig, config: VirtualBenchConfig | None = None,
                  servo_factory: ServoFactory = dynamixel_bus,
-                 loadcell_factory: LoadCellFactory = force_display) -> None:
+                 loadcell_factory: LoadCellFactory = force_display,
+                 camera_sink: FrameSink | None = None) -> None:
         self.rig = rig
         self.config = config or VirtualBenchConfig()
         self._servo_factory = servo_factory
         self._loadcell_factory = loadcell_factory
+        self._camera_sink = camera_sink
+        self.camera: SimulatedCameraStream | None = None
         self.devices: dict[str, Device] = {}
 
     def _link(self, name: str) -> str | None:
@@ -135,17 +200,41 @@ class VirtualBench:
                                                              self.config, self._link(cable))
             for device in self.devices.values():
                 device.start()
+            self._start_camera()
         except BaseException:
             self.stop()
             raise
         self._ensure_links()
         ports = self.ports
         if self.config.ports_file:
-            path = Path(self.config.ports_file)
-            tmp = path.with_suffix(path.suffix + '.tmp')
-            tmp.write_text(json.dumps(ports, indent=2) + '\n', encoding='utf-8')
-            os.replace(tmp, path)  # readers never see a half-written file
+            _write_atomically(Path(self.config.ports_file), json.dumps(ports, indent=2) + '\n')
         return ports
+
+    @property
+    def calibration_file(self) -> str:
+        """Where the simulated camera's calibration is written ('' = nowhere)."""
+        if self.config.camera_calibration_file:
+            return self.config.camera_calibration_file
+        link = self._link(CALIBRATION_NAME)
+        return link or ''
+
+    def _start_camera(self) -> None:
+        from scan_ros.hardware.camera.sim import sim_camera_model
+        from scan_ros.tracking.calibration import PlaneCalibration
+
+        cfg = self.config
+        path = self.calibration_file
+        if path:
+            calibration = PlaneCalibration.from_camera_model(
+                sim_camera_model(cfg.camera_width, cfg.camera_height, cfg))
+            calibration.info['source'] = 'virtual bench (exact)'
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(path + '.tmp')
+            calibration.save(tmp)
+            os.replace(tmp, path)       # a camera_node polling for it never reads half a file
+        if self._camera_sink is not None:
+            self.camera = SimulatedCameraStream(self.rig, cfg, self._camera_sink)
+            self.camera.start()
 
     def _ensure_links(self) -> None:
         """Emulators that keep no stable link of their own get a symlink to their pty."""
@@ -169,6 +258,9 @@ class VirtualBench:
         return out
 
     def stop(self) -> None:
+        if self.camera is not None:
+            self.camera.stop()
+            self.camera = None
         for name, device in list(self.devices.items()):
             try:
                 device.stop()
@@ -178,8 +270,9 @@ class VirtualBench:
             if link is not None and os.path.islink(link):
                 os.unlink(link)
         self.devices.clear()
-        if self.config.ports_file and os.path.exists(self.config.ports_file):
-            os.unlink(self.config.ports_file)
+        for path in (self.config.ports_file, self.calibration_file):
+            if path and os.path.exists(path):
+                os.unlink(path)
 
     def __enter__(self) -> VirtualBench:
         self.start()
@@ -187,6 +280,12 @@ class VirtualBench:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + '.tmp')
+    tmp.write_text(text, encoding='utf-8')
+    os.replace(tmp, path)  # readers never see a half-written file
 
 
 def _status_line(rig: SimulatedRig) -> str:
