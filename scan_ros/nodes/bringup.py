@@ -3,6 +3,7 @@
     bringup                                   # simulated rig, config/sim_rig.yaml, /scan
     bringup --params-file config/real_rig.yaml --namespace scan2
     bringup --autostart                       # run the configured protocol at once
+    bringup --processes [--params-file F]     # every node its own process (virtual bench)
 
 The parameter file's ``bringup`` section says which rig: ``rig: sim`` builds one
 :class:`SimulatedRig` (the file's ``sim`` section) that the simulated servo bus, load cells
@@ -10,6 +11,10 @@ and camera all share, plus the node that applies ``sim/tip_wrench`` to it; ``rig
 lets every node open its real device from its own section. Every node reads its section of
 the same file. Ctrl-C (or SIGTERM) aborts a run in progress (setpoints 0, cables released,
 torque off, recording closed), then each node's own shutdown path runs.
+
+``--processes`` starts the graph of :mod:`scan_ros.graph` (the launch files' table) as
+separate OS processes instead (default file config/virtual_bench.yaml, ``rig:
+virtual_bench``; see :mod:`scan_ros.nodes.process_bringup`).
 """
 
 from __future__ import annotations
@@ -26,9 +31,9 @@ from typing import Any
 
 from scan_ros import names
 from scan_ros.config import ConfigError, config_path, load_section, setting
+from scan_ros.graph import NODE_NAMES as NODES
 
-RIGS = ('sim', 'hardware')
-NODES = ('tension_node', 'servo_node', 'camera_node', 'model_node', 'experiment_node')
+RIGS = ('sim', 'virtual_bench', 'hardware')
 
 
 @dataclass
@@ -36,8 +41,9 @@ class BringupConfig:
     """The ``bringup`` section of a rig parameter file."""
 
     rig: str = setting('sim', 'sim: every device on one simulated rig in this process; '
-                       'hardware: each node opens the real device of its section',
-                       choices=RIGS, read_only=True)
+                       'virtual_bench: the simulated rig behind emulated devices, every node '
+                       'its own process (bringup --processes); hardware: each node opens the '
+                       'real device of its section', choices=RIGS, read_only=True)
     nodes: list = setting(list(NODES), 'nodes to start (a subset of the default list)')
     threads: int = setting(6, 'threads of the multi-threaded executor', low=2, high=64)
 
@@ -75,6 +81,10 @@ class Bringup:
         if not self.params_file.is_file():
             raise ConfigError(f'{self.params_file}: no such parameter file')
         self.config = load_bringup_config(self.params_file)
+        if self.config.rig == 'virtual_bench':
+            raise ConfigError(f'{self.params_file}: rig virtual_bench runs every node in its '
+                              'own process: bringup --processes (or ros2 launch scan_ros '
+                              'scan_sim.launch.py)')
         self.namespace = namespace.strip('/') or names.DEFAULT_NAMESPACE
         self.rig = None
         self.nodes: dict[str, Any] = {}
@@ -252,7 +262,14 @@ def main(argv: list[str] | None = None) -> int:
                         help='namespace of every node (default: scan)')
     parser.add_argument('--autostart', action='store_true',
                         help='start the configured experiment at once')
+    parser.add_argument('--processes', action='store_true',
+                        help='every node its own process, like the launch files (default '
+                             'parameter file: config/virtual_bench.yaml)')
     args = parser.parse_args(argv)
+    if args.processes:
+        from scan_ros.nodes import process_bringup
+        namespace = args.namespace.strip('/') or names.DEFAULT_NAMESPACE
+        return process_bringup.run(args.params_file, namespace, args.autostart, ros_args)
     from rclpy.exceptions import NameValidationException, ParameterException
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
     signal.signal(signal.SIGTERM, _interrupt)

@@ -155,11 +155,13 @@ class SimRigNode(Node):
         while self.torque_on() and time.monotonic() < deadline:
             time.sleep(0.02)
         still_on = self.torque_on()
+        # printed: after Ctrl-C the ROS context (and /rosout) is already gone
         if still_on:
-            self.get_logger().warning(f'servo torque still on at shutdown (ids {still_on}); '
-                                      'the virtual bench stops anyway')
+            print(f'sim_rig_node: servo torque still on at shutdown (ids {still_on}); the '
+                  'virtual bench stops anyway', file=sys.stderr, flush=True)
         else:
-            self.get_logger().info('every servo\'s torque is off: virtual bench stopped')
+            print('sim_rig_node: every servo\'s torque is off: stopping the virtual bench',
+                  file=sys.stderr, flush=True)
         self.bench.stop()
         self.bench = None
 
