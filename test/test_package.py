@@ -43,7 +43,7 @@ def workspace(tmp_path_factory):
     for name in ('package.xml', 'setup.py', 'setup.cfg', 'README.md'):
         if (ROOT / name).exists():
             shutil.copy(ROOT / name, src / name)
-    for name in ('resource', 'scan_ros', 'config', 'launch'):
+    for name in ('resource', 'scan_ros', 'config', 'launch', 'urdf', 'rviz'):
         if (ROOT / name).exists():
             shutil.copytree(ROOT / name, src / name,
                             ignore=shutil.ignore_patterns('__pycache__', '*.egg-info'))
@@ -70,3 +70,7 @@ def test_colcon_build_installs_every_executable(workspace):
     share = ws / 'install' / 'scan_ros' / 'share'
     assert (share / 'ament_index' / 'resource_index' / 'packages' / 'scan_ros').exists()
     assert (share / 'scan_ros' / 'config' / 'scan_manipulator.yaml').exists()
+    for installed in ('config/virtual_bench.yaml', 'launch/scan_sim.launch.py',
+                      'launch/scan_view.launch.py', 'urdf/scan_manipulator.urdf',
+                      'rviz/scan_view.rviz'):
+        assert (share / 'scan_ros' / installed).is_file(), installed
