@@ -11,6 +11,11 @@
   <maintainer email="scan-bench@example.org">SCAN bench team</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- the robot model and TF (scan_view.launch.py, camera_node's /tf_static): bench only -->
+  <exec_depend>robot_state_publisher</exec_depend>
+  <exec_depend>rviz2</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
