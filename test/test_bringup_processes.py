@@ -120,3 +120,38 @@ def test_free_bending_run_with_every_node_in_its_own_process(tmp_path, ros_conte
     assert stopped[0] == 'servo_node' and stopped[-1] == 'sim_rig_node'
     assert "every servo's torque is off" in output
     assert not links.exists() or not any(links.iterdir())
+
+
+def _bringup(*args: str, cwd: Path, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'scan_ros.nodes.bringup', *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout, env=dict(os.environ))
+
+
+def test_a_node_that_exits_stops_the_whole_graph(tmp_path):
+    """servo_node refuses its parameters: no half bench keeps running without it."""
+    params = yaml.safe_load((ROOT / 'config' / 'virtual_bench.yaml').read_text())
+    params['/**/servo_node']['ros__parameters']['rate_hz'] = 0.0     # below its range
+    path = tmp_path / 'rig.yaml'
+    path.write_text(yaml.safe_dump(params))
+    out = _bringup('--processes', '--params-file', str(path), cwd=tmp_path, timeout=120)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert 'servo_node exited by itself (code 2): stopping the graph' in out.stdout
+    assert '[servo_node] servo_node: error:' in out.stdout and 'rate_hz' in out.stdout
+    stopped = {line.split()[1] for line in out.stdout.splitlines()
+               if line.startswith('bringup: ') and ' stopped (exit 0)' in line}
+    assert stopped == {s.name for s in GRAPHS['virtual_bench']} - {'servo_node'}
+    assert 'Traceback' not in out.stdout + out.stderr
+    links = tmp_path / 'scan_virtual_bench'
+    assert not links.exists() or not any(links.iterdir())
+
+
+@pytest.mark.parametrize('args,message', [
+    (('--processes', '--params-file', 'config/sim_rig.yaml'), 'rig sim shares one simulated rig'),
+    (('--processes', '--params-file', 'missing.yaml'), 'missing.yaml: no such parameter file'),
+    (('--params-file', 'config/virtual_bench.yaml'), 'rig virtual_bench runs every node in its'),
+])
+def test_wrong_rig_for_the_mode_is_a_one_line_error(args, message):
+    out = _bringup(*args, cwd=ROOT)
+    assert out.returncode == 2, out.stdout + out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], out.stderr
