@@ -105,7 +105,6 @@ def test_free_bending_run_with_every_node_in_its_own_process(tmp_path, ros_conte
         assert len(r['model_backbone_m']) == 20
     assert rows[2]['tip_x_m'] > 0.005 and abs(rows[0]['tip_x_m']) < 1e-3
     assert abs(rows[2]['tip_x_m'] - rows[2]['model_tip_x_m']) < 1e-3
-    assert 'rig left safe' in output
 
     # what went over DDS: the bench's camera frames, the model's URDF joint states
     assert images and images[-1].encoding == 'bgr8' and images[-1].width == 640

@@ -30,7 +30,8 @@ from scan_ros.tracking.calibration import CameraModel
 
 @dataclass
 class SimCameraConfig:
-    """How the simulated camera sees the bench (camera_node parameters ``sim_*``, read-only)."""
+    """How the simulated camera sees the bench (camera_node parameters ``sim_*``, read-only;
+    the same fields describe the virtual bench's camera)."""
 
     sim_field_of_view_m: float = setting(
         0.12, 'width of the bending plane seen by the simulated camera [m]',
