@@ -109,7 +109,7 @@ LOADS = [
 
 def test_tree_has_the_base_a_link_per_disk_and_the_tip(urdf):
     n = load_parameters().sections
-    assert {names.BASE_FRAME, 'scan_tip', *(f'disk_{j:02d}' for j in range(1, n + 1))} \
+    assert {names.BASE_FRAME, names.TIP_FRAME, *(f'disk_{j:02d}' for j in range(1, n + 1))} \
         <= set(urdf.links)
     assert names.BASE_FRAME not in urdf.joints            # the root
     assert set(urdf.joints) == set(urdf.links) - {names.BASE_FRAME}   # one parent each
@@ -129,12 +129,12 @@ def test_forward_kinematics_gives_every_disk_frame_and_the_tip(model, urdf, load
         want = shape.frames[j]
         assert np.abs(got[:3, 3] - want[:3, 3]).max() < 1e-6, f'disk {j}'
         assert np.abs(got[:3, :3] - want[:3, :3]).max() < 1e-9, f'disk {j}'
-    tip = urdf.frame('scan_tip', positions)
+    tip = urdf.frame(names.TIP_FRAME, positions)
     assert np.abs(tip[:3, 3] - shape.tip_position_m).max() < 1e-6
     assert np.abs(tip[:3, :3] - shape.frames[-1][:3, :3]).max() < 1e-9
     if load:
         # the joint states matter: zero positions put the tip elsewhere
-        straight = urdf.frame('scan_tip', {})
+        straight = urdf.frame(names.TIP_FRAME, {})
         assert np.abs(straight[:3, 3] - shape.tip_position_m).max() > 1e-4
 
 
@@ -203,5 +203,5 @@ def test_predict_json_carries_the_urdf_joint_states(urdf):
     positions = dict(zip(states['name'], states['position'], strict=True))
     assert [positions[f'joint_{j:02d}'] for j in range(1, 20)] == \
         pytest.approx(record['joint_angles_rad'], abs=1e-15)
-    tip = urdf.frame('scan_tip', positions)[:3, 3]
+    tip = urdf.frame(names.TIP_FRAME, positions)[:3, 3]
     assert np.abs(tip - record['tip_position_m']).max() < 1e-6

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scan_ros import names
 from scan_ros.model.joint import (
     JointGeometry,
     closed_form_stiffness,
@@ -47,11 +48,9 @@ from scan_ros.model.joint import (
 from scan_ros.model.parameters import ManipulatorParameters
 from scan_ros.model.shape import Shape
 
-BASE_LINK = 'scan_base'      # = scan_ros.names.BASE_FRAME (model/ does not import names)
-TIP_LINK = 'scan_tip'
+BASE_LINK = names.BASE_FRAME
+TIP_LINK = names.TIP_FRAME
 ROBOT_NAME = 'scan_manipulator'
-# the three coordinates of a CAFP joint, in the order of the joint states
-COORDINATES = ('shift_x', 'shift_z', 'bend')
 
 
 def disk_link(j: int) -> str:
