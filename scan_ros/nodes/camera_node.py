@@ -34,6 +34,7 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from rclpy.time import Time
+from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CompressedImage, Image
 
 from scan_ros import names
@@ -96,8 +97,6 @@ def _stamp(seconds: float):
 def camera_transform(calibration: PlaneCalibration, parent: str = names.BASE_FRAME,
                      child: str = names.CAMERA_FRAME) -> TransformStamped | None:
     """The camera's pose in ``parent`` as a TransformStamped (None without intrinsics)."""
-    from scipy.spatial.transform import Rotation
-
     pose = camera_pose_in_base(calibration)
     if pose is None:
         return None

@@ -11,10 +11,10 @@ tension_node with ``backend: serial``) run against it. It prints the port paths,
 write them to a JSON file and keep stable symlinks (``link_dir``/servo_bus, ``link_dir``/
 cable_a, ...) that survive an emulated unplug and replug.
 
-* the simulated camera: frames of the rig's shape handed to a ``camera_sink`` (under ROS,
-  sim_rig_node publishes them on camera/image_raw, as a camera driver would), and the
-  camera's exact calibration written where camera_node reads it (``camera_calibration_file``,
-  by default ``link_dir``/camera_calibration.yaml).
+It also runs the simulated camera: frames of the rig's shape handed to a ``camera_sink``
+(under ROS, sim_rig_node publishes them on camera/image_raw, as a camera driver would), and
+the camera's exact calibration written where camera_node reads it
+(``camera_calibration_file``, by default ``link_dir``/camera_calibration.yaml).
 
     python -m scan_ros.hardware.sim.virtual_bench --config config/sim_rig.yaml
 
