@@ -14,6 +14,12 @@
   <!-- Every key resolves in ros/rosdistro (jazzy/distribution.yaml, rosdep/base.yaml,
        rosdep/python.yaml): test/data/rosdep_keys.yaml, made by scripts/rosdep_keys.py, and
        test/test_package_dependencies.py check that, and that every import is declared. -->
+
+  <!-- the robot model and TF (scan_view.launch.py, camera_node's /tf_static): bench only -->
+  <exec_depend>robot_state_publisher</exec_depend>
+  <exec_depend>rviz2</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

@@ -130,3 +130,7 @@ def test_every_executable_and_data_file_is_installed(workspace):
     assert (share / 'scan_ros' / 'package.xml').exists()
     assert (share / 'scan_ros' / 'config' / 'scan_manipulator.yaml').exists()
     assert (share / 'scan_ros' / 'launch' / 'scan_bench.launch.py').exists()
+    for installed in ('config/virtual_bench.yaml', 'launch/scan_sim.launch.py',
+                      'launch/scan_view.launch.py', 'urdf/scan_manipulator.urdf',
+                      'rviz/scan_view.rviz'):
+        assert (share / 'scan_ros' / installed).is_file(), installed
