@@ -35,6 +35,7 @@ setup(
             'camera_calibrate = scan_ros.cli.camera_calibrate:main',
             'tension_node = scan_ros.nodes.tension_node:main',
             'servo_node = scan_ros.nodes.servo_node:main',
+            'servo_scan = scan_ros.cli.servo_scan:main',
         ],
     },
 )

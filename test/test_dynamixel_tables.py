@@ -112,7 +112,8 @@ def test_no_register_address_literals_outside_the_table():
                  if r.address >= 11}
     allowed = {1000, 32768}  # per-mille and the realtime-tick wrap, not addresses
     files = ['scan_ros/hardware/dynamixel/bus.py', 'scan_ros/hardware/dynamixel/emulator.py',
-             'scan_ros/control/servo_loop.py', 'scan_ros/nodes/servo_node.py']
+             'scan_ros/control/servo_loop.py', 'scan_ros/nodes/servo_node.py',
+             'scan_ros/hardware/dynamixel/servo_modes.py']
     for rel in files:
         tree = ast.parse((ROOT / rel).read_text())
         hits = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)

@@ -23,3 +23,14 @@ def number(name: str, minimum: float | None = None, exclusive: bool = False,
                 f'{name} must be {sign} {minimum:g}{" " + unit if unit else ""}, got {text}')
         return value
     return parse
+
+
+class UsageError(ValueError):
+    """Bad command-line input (exit 2)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose errors raise :class:`UsageError` (one line) instead of printing usage."""
+
+    def error(self, message: str) -> None:  # argparse hook
+        raise UsageError(message)

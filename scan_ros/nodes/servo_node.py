@@ -68,7 +68,8 @@ def make_bus(config: ServoNodeConfig, logger) -> ServoBus:
     if config.backend == 'dynamixel':
         from scan_ros.hardware.dynamixel.bus import DynamixelBus
         values = {f.name: getattr(config, f.name) for f in dataclasses.fields(DynamixelConfig)}
-        return DynamixelBus(DynamixelConfig(**values), logger=logger)
+        return DynamixelBus(DynamixelConfig(**values), logger=logger,
+                            travel_rad=lambda: (config.position_min_rad, config.position_max_rad))
     raise ConfigError("backend 'sim': the simulated rig's servo bus must be passed in "
                       '(run servo_node inside the simulated rig, or use the virtual bench '
                       'with backend dynamixel)')

@@ -16,12 +16,14 @@ import os
 import select
 import termios
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import serial
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
 from scan_ros.hardware.dynamixel import control_table as ct
+from scan_ros.hardware.dynamixel import servo_modes
 from scan_ros.hardware.dynamixel.config import DynamixelConfig
 from scan_ros.hardware.interfaces import (
     CommunicationError,
@@ -55,6 +57,16 @@ class WaitingPortHandler(PortHandler):
         return data
 
 
+def ftdi_latency_ms(port: str, sysfs_root: str | os.PathLike = '/sys') -> int | None:
+    """The FTDI latency timer of ``port`` [ms]; None when it is not an FTDI usb-serial port."""
+    tty = os.path.basename(os.path.realpath(port))
+    timer = Path(sysfs_root) / 'bus' / 'usb-serial' / 'devices' / tty / 'latency_timer'
+    try:
+        return int(timer.read_text().strip())
+    except (OSError, ValueError):
+        return None
+
+
 def ftdi_latency_warning(port: str, sysfs_root: str | os.PathLike = '/sys') -> str | None:
     """A warning with the fix when ``port`` is an FTDI adapter whose latency timer is > 1 ms.
 
@@ -62,13 +74,9 @@ def ftdi_latency_warning(port: str, sysfs_root: str | os.PathLike = '/sys') -> s
     every status packet arrives that late and the loop cannot pass ~30-60 Hz.
     """
     tty = os.path.basename(os.path.realpath(port))
-    timer = Path(sysfs_root) / 'bus' / 'usb-serial' / 'devices' / tty / 'latency_timer'
-    try:
-        latency_ms = int(timer.read_text().strip())
-    except (OSError, ValueError):
-        return None   # not an FTDI usb-serial device (or no sysfs): nothing to check
-    if latency_ms <= 1:
-        return None
+    latency_ms = ftdi_latency_ms(port, sysfs_root)
+    if latency_ms is None or latency_ms <= 1:
+        return None   # not an FTDI usb-serial device (or no sysfs), or already fast
     return (f'{port}: FTDI latency timer of {tty} is {latency_ms} ms, which delays every '
             f'status packet; fix: echo 1 | sudo tee /sys/bus/usb-serial/devices/{tty}/'
             'latency_timer (or a udev rule ATTR{latency_timer}="1")')
@@ -111,12 +119,21 @@ class Protocol1BulkRead:
 
 
 class DynamixelBus(ServoBus):
-    """MX-28 servos on one serial port (see :class:`DynamixelConfig`)."""
+    """MX-28 servos on one serial port (see :class:`DynamixelConfig`).
+
+    ``travel_rad`` is servo_node's goal range (position_min_rad, position_max_rad), or a
+    callable returning it (read at every open): open() then also refuses servos whose own
+    limits are narrower (see :mod:`.servo_modes`).
+    """
 
     def __init__(self, config: DynamixelConfig, sysfs_root: str | os.PathLike = '/sys',
-                 logger: logging.Logger | None = None) -> None:
+                 logger: logging.Logger | None = None,
+                 travel_rad: tuple[float, float] | Callable[[], tuple[float, float]]
+                 | None = None) -> None:
         config.check()
         self.config = config
+        self.travel_rad = travel_rad
+        self.setups: dict[int, servo_modes.ServoSetup] = {}   # mode and limits read at open
         self.table = ct.table_for(config.protocol)
         self.sysfs_root = sysfs_root
         self.log = logger or logging.getLogger(__name__)
@@ -159,6 +176,8 @@ class DynamixelBus(ServoBus):
                 self.log.warning(warning)
             for dxl_id in cfg.servo_ids:
                 self._check_model(dxl_id)
+            self._check_modes()           # before anything is written to a servo
+            for dxl_id in cfg.servo_ids:
                 self._configure(dxl_id)
             goal = self.table[self.table.goal_register]
             self._sync_write = GroupSyncWrite(port, self._handler, goal.address, goal.size)
@@ -308,6 +327,35 @@ class DynamixelBus(ServoBus):
             raise DeviceError(f'{self.config.port}: servo {dxl_id} is model {model}, expected '
                               f'{self.table.model_number} (MX-28 on protocol '
                               f'{self.table.protocol})')
+
+    def _check_modes(self) -> None:
+        """Refuse (ServoModeError) servos in which goal positions would not act over the
+        travel: wheel/multi-turn (P1), velocity/PWM/extended (P2), limits narrower than the
+        travel. Such a servo's torque is switched off (RAM); EEPROM is never written."""
+        names = servo_modes.SETUP_REGISTERS[self.table.protocol]
+        start, length = ct.span(self.table, names)
+        problems = []
+        for dxl_id in self.config.servo_ids:
+            data, result, error = self._sdk(self._handler.readTxRx, self._port, dxl_id,
+                                            start, length)
+            self._check(dxl_id, 'read mode and limits', result, error)
+            self._check_length(dxl_id, 'mode and limits', data, length)
+            setup = servo_modes.decode_setup(self.table,
+                                             ct.decode_block(self.table, bytes(data), start))
+            self.setups[dxl_id] = setup
+            travel = None
+            if self.travel_rad is not None:
+                lo, hi = self.travel_rad() if callable(self.travel_rad) else self.travel_rad
+                travel = servo_modes.Travel(lo, hi, self._zero[dxl_id], self._sign[dxl_id])
+            found = servo_modes.setup_problems(dxl_id, self.table, setup, travel)
+            if found and self._read(dxl_id, 'torque_enable'):
+                self._write(dxl_id, 'torque_enable', 0)
+                self.log.warning('%s: servo %d: torque switched off (%s)', self.config.port,
+                                 dxl_id, setup.mode)
+            problems += found
+        if problems:
+            raise servo_modes.ServoModeError(f'{self.config.port}: {"; ".join(problems)}; '
+                                             'torque stays off')
 
     def _configure(self, dxl_id: int) -> None:
         """Return delay and (P2) the indirect map; written only where they differ, since

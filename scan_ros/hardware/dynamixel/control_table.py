@@ -302,6 +302,10 @@ PROTOCOL2 = ControlTable(
     indirect=_P2_INDIRECT,
 )
 
+# P2 Operating Mode register values (MX-28(2.0) has 1, 3, 4 and 16; 0 and 5 are MX-64/106)
+P2_OPERATING_MODES = {0: 'current', 1: 'velocity', 3: 'position', 4: 'extended_position',
+                      5: 'current_based_position', 16: 'pwm'}
+
 TABLES = {'1.0': PROTOCOL1, '2.0': PROTOCOL2}
 
 
@@ -332,6 +336,51 @@ def state_block(table: ControlTable) -> tuple[int, int]:
         layout = indirect_layout(table)
         length = sum(size for _, _, size in layout)
         return table['indirect_data_1'].address, length
-    regs = [table[name] for name in table.state_registers]
+    return span(table, table.state_registers)
+
+
+def span(table: ControlTable, names: tuple[str, ...] | list[str]) -> tuple[int, int]:
+    """(start address, length) of the shortest block that holds every register in ``names``."""
+    regs = [table[name] for name in names]
     start = min(r.address for r in regs)
     return start, max(r.address + r.size for r in regs) - start
+
+
+def decode_block(table: ControlTable, data: bytes, start: int,
+                 names: tuple[str, ...] | list[str] | None = None) -> dict[str, int]:
+    """Signed counts of the registers (all, or ``names``) that lie wholly in ``data``, a
+    block read from address ``start``."""
+    out = {}
+    for name, reg in table.registers.items():
+        if names is not None and name not in names:
+            continue
+        offset = reg.address - start
+        if offset >= 0 and offset + reg.size <= len(data):
+            out[name] = reg.to_count(int.from_bytes(data[offset:offset + reg.size], 'little'))
+    return out
+
+
+# The Baud Rate register: P1 values 0..249 give 2 Mbit/s / (value + 1) (34 -> 57 142, the
+# "57600"), plus three fixed high rates; P2 values index a list.
+P1_BAUD_CLOCK = 2_000_000
+P1_HIGH_BAUDS = {250: 2_250_000, 251: 2_500_000, 252: 3_000_000}
+P2_BAUDS = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
+            6: 4_000_000, 7: 4_500_000}
+BAUD_TOLERANCE = 0.03       # a UART still reads bytes sent this far off its rate
+
+
+def baud_of(table: ControlTable, value: int) -> float | None:
+    """The bit rate a Baud Rate register ``value`` sets (None: not a valid value)."""
+    if table.protocol == '2.0':
+        return float(P2_BAUDS[value]) if value in P2_BAUDS else None
+    if value in P1_HIGH_BAUDS:
+        return float(P1_HIGH_BAUDS[value])
+    return P1_BAUD_CLOCK / (value + 1) if 0 <= value < min(P1_HIGH_BAUDS) else None
+
+
+def baud_value(table: ControlTable, baud: float) -> int | None:
+    """The Baud Rate register value for ``baud`` (within :data:`BAUD_TOLERANCE`), or None."""
+    values = P2_BAUDS if table.protocol == '2.0' else range(max(P1_HIGH_BAUDS) + 1)
+    best = min(values, key=lambda v: abs((baud_of(table, v) or 0.0) - baud))
+    rate = baud_of(table, best)
+    return best if rate and abs(rate - baud) <= BAUD_TOLERANCE * baud else None

@@ -10,6 +10,20 @@ answers after its return delay time (2 us per unit of its register), and in a BU
 SYNC_READ each servo waits for the previous one's status packet (so a missing servo silences
 the ones after it). Requests queue behind whatever is still on the wire.
 
+The line has a baud rate too: the servos listen at the rate of their Baud Rate register
+(P1: 2 Mbit/s / (value + 1), so "57600" is really 57 142), and the driver's rate is read from
+the pty. Bytes sent at another rate are passed through a bit-level UART model
+(:func:`scan_ros.hardware.uart.reframe`), so at the wrong baud the servos see garbage and
+stay silent, as on a real bus; rates within a UART's tolerance pass unchanged.
+
+Modes: in P1 wheel mode and P2 velocity/PWM mode goal positions are stored but do nothing
+(the servo holds where it is; the emulator does not model spinning at a speed). Every
+instruction that could change a servo (WRITE, REG_WRITE, ACTION, SYNC/BULK_WRITE, REBOOT,
+FACTORY_RESET, CLEAR) is counted in ``counters['write_instructions']``, whoever it is for.
+
+:meth:`DynamixelEmulator.attach` puts a second emulator's servos (another protocol or baud
+rate) on the same port: a mixed bus.
+
 ``unplug()`` closes the pty, so the driver's port fails and its path vanishes; ``replug()``
 makes a new pty. Give ``link_path`` to get a stable symlink (like /dev/serial/by-id/...)
 that always points at the current pty, so a driver can reopen the same name.
@@ -27,15 +41,17 @@ import time
 
 from scan_ros.hardware.dynamixel import control_table as ct
 from scan_ros.hardware.dynamixel import packets as pk
+from scan_ros.hardware.dynamixel import servo_modes
 from scan_ros.hardware.finite_speed_plant import FiniteSpeedPlant
 from scan_ros.hardware.interfaces import ServoPlant
 from scan_ros.hardware.pty_pair import PtyPair
+from scan_ros.hardware.uart import line_baud, reframe
 
 FAULTS = {'overload': ('P1_OVERLOAD', 'P2_HW_OVERLOAD'),
           'overheating': ('P1_OVERHEATING', 'P2_HW_OVERHEATING'),
           'voltage': ('P1_VOLTAGE', 'P2_HW_VOLTAGE')}
-_P2_BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 1000000: 3, 2000000: 4, 3000000: 5,
-                  4000000: 6, 4500000: 7}
+WRITE_INSTRUCTIONS = frozenset({pk.WRITE, pk.REG_WRITE, pk.ACTION, pk.FACTORY_RESET,
+                                pk.REBOOT, pk.CLEAR, pk.SYNC_WRITE, pk.BULK_WRITE})
 _STALE_BYTES_S = 0.05    # a partial packet older than this is line noise
 SWITCH_INTERVAL_S = 0.0005
 
@@ -111,12 +127,15 @@ class DynamixelEmulator:
         self._unplugged = threading.Event()
         self._wire_free_at = 0.0
         self._last_bytes_at = 0.0
+        self._attached: list[DynamixelEmulator] = []
+        self._host: DynamixelEmulator | None = None     # the emulator whose port this is on
         self._epoch = time.monotonic()
         now = time.monotonic()
+        self.line_rate = float(baud_rate)    # the servos' real UART rate (set per register)
         for servo in self.servos.values():
             if return_delay_s is not None:
                 servo.set_value('return_delay_time', round(return_delay_s / 2e-6))
-            self._set_baud_register(servo)
+            self.line_rate = self._set_baud_register(servo)
             state = self.plant.update(servo.servo_id, 0.0, False, now)
             servo.set_value('goal_position', self._counts(state.position_rad))
             self._refresh(servo, now)
@@ -126,6 +145,8 @@ class DynamixelEmulator:
     @property
     def path(self) -> str:
         """What a driver opens: the stable link if configured, else the current pty."""
+        if self._host is not None:
+            return self._host.path
         if self.link_path:
             return self.link_path
         if self._pty is None:
@@ -136,7 +157,18 @@ class DynamixelEmulator:
     def plugged(self) -> bool:
         return self._pty is not None
 
+    def attach(self, other: DynamixelEmulator) -> DynamixelEmulator:
+        """Put ``other``'s servos on this port too (before start()); this emulator's thread
+        then serves both. Returns self."""
+        if other._thread is not None or other is self or other._host is not None:
+            raise RuntimeError('attach an emulator that is not started or attached elsewhere')
+        other._host = self
+        self._attached.append(other)
+        return self
+
     def start(self) -> DynamixelEmulator:
+        if self._host is not None:
+            raise RuntimeError('an attached emulator runs on its host\'s thread')
         # In the driver's process this thread competes for the GIL with the driver and
         # whatever else runs; a 5 ms switch interval would delay replies past the SDK's
         # timeouts, so hand the GIL over at least every 0.5 ms (process-wide, harmless).
@@ -197,6 +229,13 @@ class DynamixelEmulator:
         with self._lock:
             self.servos[servo_id].set_value(name, count)
 
+    def set_mode(self, servo_id: int, mode: str) -> None:
+        """P1 joint / wheel / multi_turn (angle limits), P2 position / velocity / pwm /
+        extended_position ... (Operating Mode); test access, no bus traffic."""
+        with self._lock:
+            for name, count in servo_modes.mode_registers(self.table, mode).items():
+                self.servos[servo_id].set_value(name, count)
+
     def inject(self, servo_id: int, fault: str, active: bool = True) -> None:
         """Start or end a condition: 'overload', 'overheating' or 'voltage'."""
         if fault not in FAULTS:
@@ -229,14 +268,25 @@ class DynamixelEmulator:
                 time.sleep(0.005)
                 continue
             now = time.monotonic()
-            if not data:
-                if self._decoder.buffer and now - self._last_bytes_at > _STALE_BYTES_S:
-                    self.counters['stale_bytes'] += len(self._decoder.buffer)
-                    self._decoder.reset()
-                continue
-            self._last_bytes_at = now
-            for packet in self._decoder.feed(data):
-                self._handle(pty, packet, now)
+            host_baud = line_baud(pty.master_fd) if data else None
+            for emu in (self, *self._attached):
+                emu._receive(pty, data, now, host_baud)
+
+    def _receive(self, pty: PtyPair, data: bytes, now: float, host_baud: float | None) -> None:
+        """Bytes from the driver (sent at ``host_baud``; None: unknown, taken as ours)."""
+        if not data:
+            if self._decoder.buffer and now - self._last_bytes_at > _STALE_BYTES_S:
+                self.counters['stale_bytes'] += len(self._decoder.buffer)
+                self._decoder.reset()
+            return
+        self._last_bytes_at = now
+        if host_baud is not None:
+            heard = reframe(data, host_baud, self.line_rate)
+            if heard != data:
+                self.counters['wrong_baud_bytes'] += len(data)
+            data = heard
+        for packet in self._decoder.feed(data):
+            self._handle(pty, packet, now, host_baud)
 
     def _close_pty(self) -> None:
         with self._lock:
@@ -249,9 +299,12 @@ class DynamixelEmulator:
     def _wire_s(self, n_bytes: int) -> float:
         return n_bytes * 10.0 / self.baud_rate if self.wire_timing else 0.0
 
-    def _handle(self, pty: PtyPair, packet: pk.Packet, arrival: float) -> None:
+    def _handle(self, pty: PtyPair, packet: pk.Packet, arrival: float,
+                host_baud: float | None = None) -> None:
         self.received.append(packet)
         self.counters['packets'] += 1
+        if packet.instruction in WRITE_INSTRUCTIONS:
+            self.counters['write_instructions'] += 1
         if not packet.valid:
             self.counters['bad_checksum'] += 1
         start = max(arrival, self._wire_free_at)
@@ -268,6 +321,8 @@ class DynamixelEmulator:
             wait = t - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
+            if host_baud is not None:
+                reply = reframe(reply, self.line_rate, host_baud)
             try:
                 os.write(pty.master_fd, reply)
                 self.counters['replies'] += 1
@@ -281,13 +336,14 @@ class DynamixelEmulator:
         counts = round((plant_rad + self.plant_zero_rad) / ct.RAD_PER_COUNT)
         return min(ct.ENCODER_MAX, max(0, counts)) if self.protocol == '1.0' else counts
 
-    def _set_baud_register(self, servo: _Servo) -> None:
-        if self.protocol == '1.0':
-            code = round(2e6 / self.baud_rate - 1)
-            if 0 <= code <= 254:
-                servo.set_value('baud_rate', code)
-        elif self.baud_rate in _P2_BAUD_CODES:
-            servo.set_value('baud_rate', _P2_BAUD_CODES[self.baud_rate])
+    def _set_baud_register(self, servo: _Servo) -> float:
+        """Set the Baud Rate register for ``baud_rate``; returns the rate the servo's UART
+        then really runs at (``baud_rate`` itself if the register cannot express it)."""
+        value = ct.baud_value(self.table, self.baud_rate)
+        if value is None:
+            return float(self.baud_rate)
+        servo.set_value('baud_rate', value)
+        return ct.baud_of(self.table, value)
 
     def _bit(self, fault: str) -> int:
         return getattr(ct, FAULTS[fault][0 if self.protocol == '1.0' else 1])
@@ -299,7 +355,10 @@ class DynamixelEmulator:
         return on
 
     def _refresh(self, servo: _Servo, now: float) -> None:
-        goal_rad = servo.value('goal_position') * ct.RAD_PER_COUNT - self.plant_zero_rad
+        goal = servo.value('goal_position')
+        if self._mode(servo) in servo_modes.GOALS_IGNORED:
+            goal = servo.value('present_position')       # the goal register does nothing
+        goal_rad = goal * ct.RAD_PER_COUNT - self.plant_zero_rad
         state = self.plant.update(servo.servo_id, goal_rad, self._torque_on(servo), now)
         servo.set_value('present_position', self._counts(state.position_rad))
         servo.set_value('present_velocity', round(state.velocity_rad_s
@@ -326,6 +385,10 @@ class DynamixelEmulator:
                 servo.set_value('torque_enable', 0)
         if self.protocol == '2.0':
             servo.set_value('hardware_error_status', servo.latched | conditions)
+
+    def _mode(self, servo: _Servo) -> str:
+        names = servo_modes.SETUP_REGISTERS[self.protocol]
+        return servo_modes.decode_setup(self.table, {n: servo.value(n) for n in names}).mode
 
     def _recover(self, servo: _Servo) -> None:
         """P1: Torque Limit rewritten; P2: REBOOT. Clears latched errors that have ended."""
