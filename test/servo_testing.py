@@ -111,13 +111,17 @@ class Rig:
 
     def __init__(self, context, tmp_path, protocol: str = '1.0',
                  plant: FiniteSpeedPlant | None = None, bus: ServoBus | None = None,
-                 controller_factory=ProportionalController, **params) -> None:
+                 controller_factory=ProportionalController,
+                 prepare: Callable[[DynamixelEmulator], None] | None = None, **params) -> None:
         self.emu = None
         self.link = str(tmp_path / f'usb-FTDI_emulated_{protocol}')
         if bus is None:
             self.plant = plant or FiniteSpeedPlant()
             self.emu = DynamixelEmulator(protocol, (1, 2), plant=self.plant,
-                                         return_delay_s=0.0, link_path=self.link).start()
+                                         return_delay_s=0.0, link_path=self.link)
+            if prepare is not None:       # set the servos up before the node sees them
+                prepare(self.emu)
+            self.emu.start()
         values = {'port': self.link, 'protocol': float(protocol), 'rate_hz': 100.0,
                   'diagnostics_period_s': 0.2, 'max_consecutive_errors': 10,
                   # this process also runs the probe: on a busy machine its tension feed
