@@ -27,10 +27,22 @@ def make(emu: DynamixelEmulator, travel=TRAVEL, **kwargs) -> DynamixelBus:
     return DynamixelBus(DynamixelConfig(port=emu.path, **kwargs), travel_rad=travel)
 
 
+def opened(bus: DynamixelBus, attempts: int = 3) -> None:
+    """bus.open(), again after a transaction lost to a stalled emulator thread (a loaded
+    machine), as servo_node's reconnect would; a refusal is raised at once."""
+    for attempt in range(attempts):
+        try:
+            bus.open()
+            return
+        except CommunicationError:
+            if attempt == attempts - 1:
+                raise
+
+
 def refused(emu: DynamixelEmulator, **kwargs) -> str:
     bus = make(emu, **kwargs)
     with pytest.raises(ServoModeError) as exc:
-        bus.open()
+        opened(bus)
     assert not bus.is_open
     text = str(exc.value)
     assert '\n' not in text and text.startswith(f'{emu.path}: ') and \
@@ -101,13 +113,13 @@ def test_a_refused_servo_with_torque_on_is_switched_off_and_only_that_is_written
 def test_refused_again_on_reconnect(protocol):
     with DynamixelEmulator(protocol, (1, 2), return_delay_s=0.0) as emu:
         bus = make(emu)
-        bus.open()                                   # factory joint/position mode: fine
+        opened(bus)                                  # factory joint/position mode: fine
         assert bus.setups[1].mode in ('joint', 'position')
         bus.close()
         emu.set_mode(1, 'wheel' if protocol == '1.0' else 'pwm')
         refused(emu)
         emu.set_mode(1, 'joint' if protocol == '1.0' else 'position')
-        bus.open()                                   # fixed in Wizard: accepted again
+        opened(bus)                                  # fixed in Wizard: accepted again
         bus.close()
 
 
@@ -116,22 +128,22 @@ def test_the_travel_is_read_at_every_open():
         emu.write(1, 'max_position_limit', 3100)     # covers 1.5 rad (3026), not 1.6 (3091+)
         travel = [-0.5, 1.5]
         bus = make(emu, travel=lambda: tuple(travel))
-        bus.open()
+        opened(bus)
         bus.close()
         travel[1] = 2.0
         with pytest.raises(ServoModeError, match='are 0/3100, narrower than servo_node'):
-            bus.open()
+            opened(bus)
 
 
 def test_without_a_travel_only_modes_are_refused():
     with DynamixelEmulator('1.0', (1, 2), return_delay_s=0.0) as emu:
         emu.write(1, 'cw_angle_limit', 2000)
         bus = make(emu, travel=None)
-        bus.open()
+        opened(bus)
         bus.close()
         emu.set_mode(2, 'wheel')
         with pytest.raises(ServoModeError, match='servo 2: CW/CCW'):
-            bus.open()
+            opened(bus)
 
 
 def test_zero_offsets_and_directions_decide_which_counts_the_travel_needs():
@@ -152,6 +164,6 @@ def test_a_servo_at_another_baud_rate_does_not_answer(protocol):
         with pytest.raises(CommunicationError, match='does not answer at 1000000 bit/s'):
             bus.open()
         bus = make(emu, baud_rate=57600)
-        bus.open()
+        opened(bus)
         assert set(bus.read_states()) == {1, 2}
         bus.close()

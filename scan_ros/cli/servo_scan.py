@@ -16,6 +16,7 @@ import json
 import math
 import os
 import sys
+from argparse import ArgumentTypeError
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -47,9 +48,9 @@ def _ids(text: str) -> tuple[int, int]:
     try:
         first, last = int(lo), int(hi) if sep else int(lo)
     except ValueError:
-        raise UsageError(f'--ids: expected A-B (e.g. 0-31), got {text!r}') from None
+        raise ArgumentTypeError(f'--ids: expected A-B (e.g. 0-31), got {text!r}') from None
     if not 0 <= first <= last <= MAX_ID['1.0']:
-        raise UsageError(f'--ids: need 0 <= A <= B <= {MAX_ID["1.0"]}, got {text!r}')
+        raise ArgumentTypeError(f'--ids: need 0 <= A <= B <= {MAX_ID["1.0"]}, got {text!r}')
     return first, last
 
 
@@ -57,9 +58,9 @@ def _baud(text: str) -> int:
     try:
         baud = int(text)
     except ValueError:
-        raise UsageError(f'--baud: expected a number in bit/s, got {text!r}') from None
+        raise ArgumentTypeError(f'--baud: expected a number in bit/s, got {text!r}') from None
     if baud not in SDK_BAUD_RATES:
-        raise UsageError(f'--baud: {baud} is not a rate dynamixel_sdk can set '
+        raise ArgumentTypeError(f'--baud: {baud} is not a rate dynamixel_sdk can set '
                          f'({", ".join(str(b) for b in SDK_BAUD_RATES)})')
     return baud
 
@@ -202,9 +203,9 @@ def report(result: ScanResult, warning: str | None) -> str:
 class _Progress:
     """One progress line on stderr, rewritten in place on a terminal."""
 
-    def __init__(self, stream=sys.stderr) -> None:
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, stream=None) -> None:
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
         self.used = False
 
     def __call__(self, text: str) -> None:

@@ -6,7 +6,8 @@ at its own bit rate, and bytes sent at another rate arrive as different bytes, f
 errors or nothing. :func:`reframe` models that at the bit level (8N1: a start bit, eight
 data bits LSB first, a stop bit; the line idles high): the receiver waits for the line to
 be low, checks the start bit half a bit later, samples each data bit in its middle and
-drops a byte whose stop bit is low (a framing error). Rates within a UART's tolerance (a
+drops a byte whose stop bit is low (a framing error), after which it waits for the line to
+go high again before it looks for the next start bit. Rates within a UART's tolerance (a
 few per cent, e.g. 57 600 against the MX-28's 57 142) pass every byte unchanged.
 
 The driver's rate is read from the pty itself (:func:`line_baud`): on Linux the master side
@@ -77,7 +78,12 @@ def reframe(data: bytes, sent_baud: float, line_rate: float) -> bytes:
         for k in range(8):
             value |= level(t + (1.5 + k) * sample_s) << k
         stop_at = t + (_BITS_PER_FRAME - 0.5) * sample_s
+        t = stop_at
         if level(stop_at):
             out.append(value)
-        t = stop_at
+            continue
+        i = math.floor(stop_at * sent_baud) + 1   # framing error: wait for the line to rise
+        while i < n and bits[i] == 0:
+            i += 1
+        t = max(t, i * bit_s)
     return bytes(out)
