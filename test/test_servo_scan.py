@@ -171,6 +171,24 @@ def test_a_silent_port_exits_1_and_says_what_was_tried(capsys):
         assert result['scanned'] == {'bauds': [57600], 'protocols': [1.0, 2.0], 'ids': [0, 5]}
 
 
+def test_a_port_lost_during_the_scan_is_one_line(capsys):
+    with DynamixelEmulator('1.0', (1,), baud_rate=57600) as emu:
+        def unplug_at_the_second_pass(line: str) -> None:
+            if '(2/' in line:
+                emu.unplug()
+        scanner = scan.ServoScanner(emu.path, bauds=[1000000, 57600],
+                                    progress=unplug_at_the_second_pass)
+        with pytest.raises(scan.PortOpenError, match=f'^{emu.path}: ') as exc:
+            scanner.run()
+        assert '\n' not in str(exc.value)
+
+
+def test_ids_above_the_protocol_2_range_only_ping_protocol_1(capsys):
+    with DynamixelEmulator('1.0', (253,), baud_rate=1000000) as emu:
+        code, result = scan_json(capsys, emu.path, '--baud', '1000000', '--ids', '253-253')
+    assert code == 0 and [s['id'] for s in result['servos']] == [253]
+
+
 def test_servos_at_a_baud_that_was_not_scanned_are_not_found(capsys):
     with DynamixelEmulator('1.0', (1,), baud_rate=57600) as emu:
         code, result = scan_json(capsys, emu.path, '--baud', '1000000', '115200')

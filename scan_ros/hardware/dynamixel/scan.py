@@ -215,6 +215,8 @@ class ServoScanner:
                     servo = self._identify(handler, protocol, baud, dxl_id, candidates[dxl_id])
                     if servo is not None:
                         found.append(servo)
+        except (serial.SerialException, OSError, termios.error) as exc:
+            raise PortOpenError(f'{self.port_name}: port lost: {_reason(exc)}') from None
         finally:
             self._close()
         bauds = list(dict.fromkeys(b for b, _ in plan))
@@ -285,19 +287,21 @@ class ServoScanner:
         return found
 
     def _sweep_p2(self, handler, baud: int) -> dict[int, pk.Packet]:
+        wanted = self._ids('2.0')
+        if not wanted:
+            return {}                     # --ids above the P2 range (253)
         decoder, found = pk.Decoder('2.0'), {}
         packet = [0] * 10
         packet[sdk2.PKT_ID] = BROADCAST_ID
         packet[sdk2.PKT_LENGTH_L], packet[sdk2.PKT_LENGTH_H] = 3, 0
         packet[sdk2.PKT_INSTRUCTION] = INST_PING
-        window = p2_broadcast_window_s(baud, max(self._ids('2.0')))
+        window = p2_broadcast_window_s(baud, wanted[-1])
         self._port.keep_input = True
         try:
             self._send(handler, packet)
             self._collect(decoder, time.monotonic() + window + self.settle_s(), found)
         finally:
             self._port.keep_input = False
-        wanted = self._ids('2.0')
         # a PING's status packet: STATUS, then error, model L, model H, firmware
         return {i: packet for i, packet in found.items()
                 if i in wanted and packet.instruction == pk.STATUS and len(packet.params) >= 4}
