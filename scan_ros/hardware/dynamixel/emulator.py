@@ -50,6 +50,8 @@ from scan_ros.hardware.uart import line_baud, reframe
 FAULTS = {'overload': ('P1_OVERLOAD', 'P2_HW_OVERLOAD'),
           'overheating': ('P1_OVERHEATING', 'P2_HW_OVERHEATING'),
           'voltage': ('P1_VOLTAGE', 'P2_HW_VOLTAGE')}
+_P2_GOALS_IGNORED = frozenset(value for value, mode in ct.P2_OPERATING_MODES.items()
+                              if mode in servo_modes.GOALS_IGNORED)
 WRITE_INSTRUCTIONS = frozenset({pk.WRITE, pk.REG_WRITE, pk.ACTION, pk.FACTORY_RESET,
                                 pk.REBOOT, pk.CLEAR, pk.SYNC_WRITE, pk.BULK_WRITE})
 _STALE_BYTES_S = 0.05    # a partial packet older than this is line noise
@@ -356,7 +358,7 @@ class DynamixelEmulator:
 
     def _refresh(self, servo: _Servo, now: float) -> None:
         goal = servo.value('goal_position')
-        if self._mode(servo) in servo_modes.GOALS_IGNORED:
+        if self._goals_ignored(servo):
             goal = servo.value('present_position')       # the goal register does nothing
         goal_rad = goal * ct.RAD_PER_COUNT - self.plant_zero_rad
         state = self.plant.update(servo.servo_id, goal_rad, self._torque_on(servo), now)
@@ -386,9 +388,11 @@ class DynamixelEmulator:
         if self.protocol == '2.0':
             servo.set_value('hardware_error_status', servo.latched | conditions)
 
-    def _mode(self, servo: _Servo) -> str:
-        names = servo_modes.SETUP_REGISTERS[self.protocol]
-        return servo_modes.decode_setup(self.table, {n: servo.value(n) for n in names}).mode
+    def _goals_ignored(self, servo: _Servo) -> bool:
+        """Wheel (P1) or velocity/PWM/current mode (P2); cheap, it runs on every packet."""
+        if self.protocol == '1.0':
+            return servo.value('cw_angle_limit') == 0 == servo.value('ccw_angle_limit')
+        return servo.value('operating_mode') in _P2_GOALS_IGNORED
 
     def _recover(self, servo: _Servo) -> None:
         """P1: Torque Limit rewritten; P2: REBOOT. Clears latched errors that have ended."""
