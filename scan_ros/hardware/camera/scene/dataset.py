@@ -36,7 +36,7 @@ from scan_ros.hardware.camera.scene.shading import TUBE_NOTCHES
 from scan_ros.hardware.camera.scene.splits import SPLITS, SetupSpec, setups
 from scan_ros.tracking.calibration import PlaneCalibration
 
-SCENE_VERSION = 2
+SCENE_VERSION = 2      # bump when the rendering changes: written sets then count as outdated
 
 
 @dataclass
