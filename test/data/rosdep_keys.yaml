@@ -116,6 +116,20 @@ keys:
     ubuntu_noble: 'apt: ros-jazzy-rclpy'
     imports:
     - rclpy
+  robot_state_publisher:
+    defined_in: jazzy/distribution.yaml
+    repository: robot_state_publisher
+    version: 3.3.4-1
+    ubuntu_noble: 'apt: ros-jazzy-robot-state-publisher'
+    imports:
+    - robot_state_publisher
+  rviz2:
+    defined_in: jazzy/distribution.yaml
+    repository: rviz
+    version: 14.1.23-1
+    ubuntu_noble: 'apt: ros-jazzy-rviz2'
+    imports:
+    - rviz2
   sensor_msgs:
     defined_in: jazzy/distribution.yaml
     repository: common_interfaces
@@ -137,6 +151,13 @@ keys:
     ubuntu_noble: 'apt: ros-jazzy-std-srvs'
     imports:
     - std_srvs
+  tf2_msgs:
+    defined_in: jazzy/distribution.yaml
+    repository: geometry2
+    version: 0.36.22-1
+    ubuntu_noble: 'apt: ros-jazzy-tf2-msgs'
+    imports:
+    - tf2_msgs
   visualization_msgs:
     defined_in: jazzy/distribution.yaml
     repository: common_interfaces
