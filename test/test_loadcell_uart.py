@@ -1,4 +1,4 @@
-"""The bit-level serial line the emulator uses to give a wrong baud rate its real effect."""
+"""The continuous bit-level serial line the display emulator uses for a wrong baud rate."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 import serial
 
 from scan_ros.hardware.loadcell.emulator import LoadCellEmulator, SettableTensionSource
-from scan_ros.hardware.loadcell.uart import UartLine, char_bits
+from scan_ros.hardware.uart import UartLine, char_bits
 
 FRAME = b'ST,GS,+  1.234kg\r\n'
 

@@ -2,7 +2,7 @@
 silent port, an unsupported stream, a stream at the wrong rate, bad input (issue 11).
 
 The emulator has a baud rate of its own (``baud=``): at another rate the probe receives
-the bit-level resampling a UART would (scan_ros/hardware/loadcell/uart.py).
+the bit-level resampling a UART would (scan_ros/hardware/uart.py, UartLine).
 """
 
 from __future__ import annotations

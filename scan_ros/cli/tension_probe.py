@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import serial
 
 from scan_ros import names
+from scan_ros.cli.arguments import OneLineParser, UsageError
 from scan_ros.hardware.loadcell.diagnosis import printable, text_fraction
 from scan_ros.hardware.loadcell.identify import (
     Layout,
@@ -56,15 +57,6 @@ ASSUMED_UNIT = 'kg'                     # tension_node's default when frames nam
 TEXT_LIKE = 0.9                         # share of text bytes of a stream at the right baud
 GARBAGE = 0.6                           # below this a stream is framing garbage
 REPLY_MARGIN_S = 0.05                   # a slave's turn-around time
-
-
-class UsageError(ValueError):
-    """Bad command-line input (exit 2)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse hook: one line, exit 2
-        raise UsageError(message)
 
 
 def _baud(text: str) -> int:
@@ -100,7 +92,7 @@ def _ids(text: str) -> tuple[int, int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument('--port', required=True, help='serial port of the display')
     parser.add_argument('--baud', type=_baud, nargs='+', metavar='B',
                         help=f'baud rates to try (default: {" ".join(map(str, STREAM_BAUDS))})')

@@ -14,11 +14,11 @@ With ``baud`` set the display has a baud rate of its own: frames take their time
 wire (the frame rate is capped by what the baud rate carries), and when the driver opens
 the port at another rate (read from the pty's settings, which the driver's
 ``tcsetattr`` changes) the bytes are resampled bit by bit as a UART at the driver's rate
-would receive them (:mod:`.uart`), in both directions. A pty carries no parity setting,
-so only the baud rate is emulated this way. Between frames the line idles for at least one
-character time, as a display's firmware does while it makes the next frame: on a perfectly
-periodic stream without any idle a receiver that started mid-character could stay out of
-step for good.
+would receive them (:class:`scan_ros.hardware.uart.UartLine`), in both directions. A
+pty carries no parity setting, so only the baud rate is emulated this way. Between frames
+the line idles for at least one character time, as a display's firmware does while it
+makes the next frame: on a perfectly periodic stream without any idle a receiver that
+started mid-character could stay out of step for good.
 
 All pty I/O happens on the emulator's own thread; the public methods hand it work.
 """
@@ -32,7 +32,6 @@ import queue
 import random
 import select
 import struct
-import termios
 import threading
 import time
 from collections.abc import Callable
@@ -46,15 +45,11 @@ from scan_ros.hardware.loadcell.parsers import (
     with_crc,
     xor_checksum,
 )
-from scan_ros.hardware.loadcell.uart import UartLine
 from scan_ros.hardware.loadcell.units import from_newtons
 from scan_ros.hardware.pty_pair import PtyPair
+from scan_ros.hardware.uart import UartLine, line_baud
 
 ASCII_STYLES = ('status', 'a12e', 'plain')
-
-# termios speed codes -> baud rates
-_SPEEDS = {getattr(termios, name): int(name[1:]) for name in dir(termios)
-           if name.startswith('B') and name[1:].isdigit()}
 
 
 class SettableTensionSource(TensionSource):
@@ -238,15 +233,10 @@ class LoadCellEmulator:
 
     # ---- faults (thread-safe) --------------------------------------------------------
 
-    def listener_baud(self) -> int | None:
+    def listener_baud(self) -> float | None:
         """The baud rate the driver set on its end of the pty (None when unknown)."""
         pty = self._pty
-        if pty is None:
-            return None
-        try:
-            return _SPEEDS.get(termios.tcgetattr(pty.master_fd)[4])
-        except (termios.error, OSError):
-            return None
+        return None if pty is None else line_baud(pty.master_fd)
 
     def unplug(self) -> None:
         """Close the pty (the driver's port fails) and remove the stable link."""
