@@ -38,6 +38,7 @@ setup(
             'tension_node = scan_ros.nodes.tension_node:main',
             'servo_node = scan_ros.nodes.servo_node:main',
             'servo_scan = scan_ros.cli.servo_scan:main',
+            'tension_probe = scan_ros.cli.tension_probe:main',
         ],
     },
 )
