@@ -17,6 +17,20 @@ units): with torque on and the watchdog armed, a servo that receives no instruct
 position), the register reads -1 and goal writes are refused with a Data Range error until
 0 is written to it. The watchdog is checked on every packet and every 10 ms in between.
 
+The line has a baud rate too: the servos listen at the rate of their Baud Rate register
+(P1: 2 Mbit/s / (value + 1), so "57600" is really 57 142), and the driver's rate is read from
+the pty. Bytes sent at another rate are passed through a bit-level UART model
+(:func:`scan_ros.hardware.uart.reframe`), so at the wrong baud the servos see garbage and
+stay silent, as on a real bus; rates within a UART's tolerance pass unchanged.
+
+Modes: in P1 wheel mode and P2 velocity/PWM mode goal positions are stored but do nothing
+(the servo holds where it is; the emulator does not model spinning at a speed). Every
+instruction that could change a servo (WRITE, REG_WRITE, ACTION, SYNC/BULK_WRITE, REBOOT,
+FACTORY_RESET, CLEAR) is counted in ``counters['write_instructions']``, whoever it is for.
+
+:meth:`DynamixelEmulator.attach` puts a second emulator's servos (another protocol or baud
+rate) on the same port: a mixed bus.
+
 ``unplug()`` closes the pty, so the driver's port fails and its path vanishes; ``replug()``
 makes a new pty. Give ``link_path`` to get a stable symlink (like /dev/serial/by-id/...)
 that always points at the current pty, so a driver can reopen the same name.
@@ -34,15 +48,19 @@ import time
 
 from scan_ros.hardware.dynamixel import control_table as ct
 from scan_ros.hardware.dynamixel import packets as pk
+from scan_ros.hardware.dynamixel import servo_modes
 from scan_ros.hardware.finite_speed_plant import FiniteSpeedPlant
 from scan_ros.hardware.interfaces import ServoPlant
 from scan_ros.hardware.pty_pair import PtyPair
+from scan_ros.hardware.uart import line_baud, reframe
 
 FAULTS = {'overload': ('P1_OVERLOAD', 'P2_HW_OVERLOAD'),
           'overheating': ('P1_OVERHEATING', 'P2_HW_OVERHEATING'),
           'voltage': ('P1_VOLTAGE', 'P2_HW_VOLTAGE')}
-_P2_BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 1000000: 3, 2000000: 4, 3000000: 5,
-                  4000000: 6, 4500000: 7}
+_P2_GOALS_IGNORED = frozenset(value for value, mode in ct.P2_OPERATING_MODES.items()
+                              if mode in servo_modes.GOALS_IGNORED)
+WRITE_INSTRUCTIONS = frozenset({pk.WRITE, pk.REG_WRITE, pk.ACTION, pk.FACTORY_RESET,
+                                pk.REBOOT, pk.CLEAR, pk.SYNC_WRITE, pk.BULK_WRITE})
 _STALE_BYTES_S = 0.05    # a partial packet older than this is line noise
 _GOALS = ('goal_pwm', 'goal_velocity', 'goal_position')
 SWITCH_INTERVAL_S = 0.0005
@@ -122,12 +140,15 @@ class DynamixelEmulator:
         self._wire_free_at = 0.0
         self._last_bytes_at = 0.0
         self._looked_at: float | None = None
+        self._attached: list[DynamixelEmulator] = []
+        self._host: DynamixelEmulator | None = None     # the emulator whose port this is on
         self._epoch = time.monotonic()
         now = time.monotonic()
+        self.line_rate = float(baud_rate)    # the servos' real UART rate (set per register)
         for servo in self.servos.values():
             if return_delay_s is not None:
                 servo.set_value('return_delay_time', round(return_delay_s / 2e-6))
-            self._set_baud_register(servo)
+            self.line_rate = self._set_baud_register(servo)
             state = self.plant.update(servo.servo_id, 0.0, False, now)
             servo.set_value('goal_position', self._counts(state.position_rad))
             self._refresh(servo, now)
@@ -137,6 +158,8 @@ class DynamixelEmulator:
     @property
     def path(self) -> str:
         """What a driver opens: the stable link if configured, else the current pty."""
+        if self._host is not None:
+            return self._host.path
         if self.link_path:
             return self.link_path
         if self._pty is None:
@@ -147,7 +170,18 @@ class DynamixelEmulator:
     def plugged(self) -> bool:
         return self._pty is not None
 
+    def attach(self, other: DynamixelEmulator) -> DynamixelEmulator:
+        """Put ``other``'s servos on this port too (before start()); this emulator's thread
+        then serves both. Returns self."""
+        if other._thread is not None or other is self or other._host is not None:
+            raise RuntimeError('attach an emulator that is not started or attached elsewhere')
+        other._host = self
+        self._attached.append(other)
+        return self
+
     def start(self) -> DynamixelEmulator:
+        if self._host is not None:
+            raise RuntimeError('an attached emulator runs on its host\'s thread')
         # In the driver's process this thread competes for the GIL with the driver and
         # whatever else runs; a 5 ms switch interval would delay replies past the SDK's
         # timeouts, so hand the GIL over at least every 0.5 ms (process-wide, harmless).
@@ -208,6 +242,13 @@ class DynamixelEmulator:
         with self._lock:
             self.servos[servo_id].set_value(name, count)
 
+    def set_mode(self, servo_id: int, mode: str) -> None:
+        """P1 joint / wheel / multi_turn (angle limits), P2 position / velocity / pwm /
+        extended_position ... (Operating Mode); test access, no bus traffic."""
+        with self._lock:
+            for name, count in servo_modes.mode_registers(self.table, mode).items():
+                self.servos[servo_id].set_value(name, count)
+
     def inject(self, servo_id: int, fault: str, active: bool = True) -> None:
         """Start or end a condition: 'overload', 'overheating' or 'voltage'."""
         if fault not in FAULTS:
@@ -243,15 +284,28 @@ class DynamixelEmulator:
             # these bytes came after the previous look at the pty: for the watchdog they
             # count from then, so a late emulator thread never fires it
             earliest, self._looked_at = self._looked_at or now, now
-            if not data:
-                if self._decoder.buffer and now - self._last_bytes_at > _STALE_BYTES_S:
-                    self.counters['stale_bytes'] += len(self._decoder.buffer)
-                    self._decoder.reset()
-                self._watch(now)
-                continue
-            self._last_bytes_at = now
-            for packet in self._decoder.feed(data):
-                self._handle(pty, packet, now, earliest)
+            host_baud = line_baud(pty.master_fd) if data else None
+            for emu in (self, *self._attached):
+                emu._receive(pty, data, now, host_baud, earliest)
+
+    def _receive(self, pty: PtyPair, data: bytes, now: float, host_baud: float | None,
+                 earliest: float | None = None) -> None:
+        """Bytes from the driver (sent at ``host_baud``; None: unknown, taken as ours),
+        arrived at ``now`` but maybe as early as ``earliest``."""
+        if not data:
+            if self._decoder.buffer and now - self._last_bytes_at > _STALE_BYTES_S:
+                self.counters['stale_bytes'] += len(self._decoder.buffer)
+                self._decoder.reset()
+            self._watch(now)
+            return
+        self._last_bytes_at = now
+        if host_baud is not None:
+            heard = reframe(data, host_baud, self.line_rate)
+            if heard != data:
+                self.counters['wrong_baud_bytes'] += len(data)
+            data = heard
+        for packet in self._decoder.feed(data):
+            self._handle(pty, packet, now, host_baud, earliest)
 
     def _close_pty(self) -> None:
         with self._lock:
@@ -265,9 +319,11 @@ class DynamixelEmulator:
         return n_bytes * 10.0 / self.baud_rate if self.wire_timing else 0.0
 
     def _handle(self, pty: PtyPair, packet: pk.Packet, arrival: float,
-                earliest: float | None = None) -> None:
+                host_baud: float | None = None, earliest: float | None = None) -> None:
         self.received.append(packet)
         self.counters['packets'] += 1
+        if packet.instruction in WRITE_INSTRUCTIONS:
+            self.counters['write_instructions'] += 1
         if not packet.valid:
             self.counters['bad_checksum'] += 1
         start = max(arrival, self._wire_free_at)
@@ -293,6 +349,8 @@ class DynamixelEmulator:
             wait = t - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
+            if host_baud is not None:
+                reply = reframe(reply, self.line_rate, host_baud)
             try:
                 os.write(pty.master_fd, reply)
                 self.counters['replies'] += 1
@@ -306,13 +364,14 @@ class DynamixelEmulator:
         counts = round((plant_rad + self.plant_zero_rad) / ct.RAD_PER_COUNT)
         return min(ct.ENCODER_MAX, max(0, counts)) if self.protocol == '1.0' else counts
 
-    def _set_baud_register(self, servo: _Servo) -> None:
-        if self.protocol == '1.0':
-            code = round(2e6 / self.baud_rate - 1)
-            if 0 <= code <= 254:
-                servo.set_value('baud_rate', code)
-        elif self.baud_rate in _P2_BAUD_CODES:
-            servo.set_value('baud_rate', _P2_BAUD_CODES[self.baud_rate])
+    def _set_baud_register(self, servo: _Servo) -> float:
+        """Set the Baud Rate register for ``baud_rate``; returns the rate the servo's UART
+        then really runs at (``baud_rate`` itself if the register cannot express it)."""
+        value = ct.baud_value(self.table, self.baud_rate)
+        if value is None:
+            return float(self.baud_rate)
+        servo.set_value('baud_rate', value)
+        return ct.baud_of(self.table, value)
 
     def _bit(self, fault: str) -> int:
         return getattr(ct, FAULTS[fault][0 if self.protocol == '1.0' else 1])
@@ -350,7 +409,10 @@ class DynamixelEmulator:
             self.plant.set_speed_limit(servo.servo_id, limit)
 
     def _goal_rad(self, servo: _Servo) -> float:
-        return servo.value('goal_position') * ct.RAD_PER_COUNT - self.plant_zero_rad
+        goal = servo.value('goal_position')
+        if self._goals_ignored(servo):
+            goal = servo.value('present_position')       # the goal register does nothing
+        return goal * ct.RAD_PER_COUNT - self.plant_zero_rad
 
     def _refresh(self, servo: _Servo, now: float, heard_at: float | None = None) -> None:
         self._apply_speed_limit(servo)
@@ -388,6 +450,12 @@ class DynamixelEmulator:
                 servo.set_value('torque_enable', 0)
         if self.protocol == '2.0':
             servo.set_value('hardware_error_status', servo.latched | conditions)
+
+    def _goals_ignored(self, servo: _Servo) -> bool:
+        """Wheel (P1) or velocity/PWM/current mode (P2); cheap, it runs on every packet."""
+        if self.protocol == '1.0':
+            return servo.value('cw_angle_limit') == 0 == servo.value('ccw_angle_limit')
+        return servo.value('operating_mode') in _P2_GOALS_IGNORED
 
     def _recover(self, servo: _Servo) -> None:
         """P1: Torque Limit rewritten; P2: REBOOT. Clears latched errors that have ended."""
