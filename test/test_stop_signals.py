@@ -1,5 +1,6 @@
 """Every signal that would end a process takes the safe stop (scan_ros/stop_signals.py):
-servo_node on Protocol 1.0 and 2.0, bringup, the experiment's safe stop, the virtual bench.
+servo_node on Protocol 1.0 and 2.0, bringup (in one process and with --processes), the
+experiment's safe stop, the virtual bench.
 The processes run against the Dynamixel emulator in this test process."""
 
 from __future__ import annotations
@@ -99,6 +100,23 @@ def test_bringup_on_hardware_turns_torque_off_on_sighup(tmp_path):
         assert code == 0, output
         assert _torque_off(emu)
     assert 'bringup: SIGHUP: shutting down safely' in output and 'Traceback' not in output
+
+
+def test_process_bringup_stops_its_graph_on_sighup(tmp_path):
+    """``bringup --processes``: the nodes run in sessions of their own, so a closed terminal
+    reaches only bringup; it must stop them (servo_node first: torque off)."""
+    link = str(tmp_path / 'usb-FTDI_U2D2')
+    params = tmp_path / 'rig.yaml'
+    params.write_text(yaml.safe_dump({
+        'bringup': {'ros__parameters': {'rig': 'hardware', 'nodes': ['servo_node']}},
+        '/**/servo_node': {'ros__parameters': {'port': link, 'torque_on_start': True,
+                                               'rate_hz': 100.0}}}))
+    with DynamixelEmulator('1.0', (1, 2), link_path=link, return_delay_s=0.0) as emu:
+        proc = _popen(['scan_ros.nodes.bringup', '--processes', '--params-file', str(params)])
+        code, output = _signal_when(proc, lambda: _torque_on(emu), signal.SIGHUP)
+        assert code == 0, output
+        assert _torque_off(emu)
+    assert 'servo_node stopped (exit 0)' in output and 'Traceback' not in output, output
 
 
 @pytest.mark.slow
