@@ -67,6 +67,8 @@ def recorded_figures(run_dir: Path, namespace: str = 'scan') -> dict[str, float]
             peak = max([peak, *(float(v) for v in msg.effort)])
             continue
         for status in msg.status:
+            if not status.hardware_id.startswith('sim'):
+                continue        # another servo_node on this ROS domain (/diagnostics is global)
             if status.name.startswith('servo_node: bus'):
                 bus = _values(status)
             elif status.name.startswith('servo_node: servo'):

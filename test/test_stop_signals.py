@@ -60,6 +60,27 @@ def _signal_when(proc: subprocess.Popen, ready, signum: int,
             proc.wait()
 
 
+def _kill_leftovers(marker: str) -> list[int]:
+    """SIGKILL the processes whose command line names ``marker`` (this test's parameter
+    file): nodes a bringup left behind when it died without stopping them."""
+    killed = []
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            with open(f'/proc/{entry}/cmdline', 'rb') as f:
+                cmdline = f.read().decode(errors='replace')
+        except OSError:
+            continue
+        if marker in cmdline:
+            try:
+                os.kill(int(entry), signal.SIGKILL)
+                killed.append(int(entry))
+            except OSError:
+                pass
+    return killed
+
+
 def _torque_on(emu: DynamixelEmulator) -> bool:
     return emu.read(1, 'torque_enable') == 1 and emu.read(2, 'torque_enable') == 1
 
@@ -113,9 +134,13 @@ def test_process_bringup_stops_its_graph_on_sighup(tmp_path):
                                                'rate_hz': 100.0}}}))
     with DynamixelEmulator('1.0', (1, 2), link_path=link, return_delay_s=0.0) as emu:
         proc = _popen(['scan_ros.nodes.bringup', '--processes', '--params-file', str(params)])
-        code, output = _signal_when(proc, lambda: _torque_on(emu), signal.SIGHUP)
-        assert code == 0, output
-        assert _torque_off(emu)
+        try:
+            code, output = _signal_when(proc, lambda: _torque_on(emu), signal.SIGHUP)
+            assert code == 0, output
+            assert _torque_off(emu)
+        finally:
+            left = _kill_leftovers(str(params))
+    assert not left, f'bringup left node processes running: {left}'
     assert 'servo_node stopped (exit 0)' in output and 'Traceback' not in output, output
 
 
