@@ -75,6 +75,8 @@ def check_value(cls: type, name: str, value: Any, default: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f'{where}: expected a number, got {value!r}')
         value = float(value)
+        if value != value:   # NaN passes every range comparison
+            raise ConfigError(f'{where}: expected a number, got nan')
     elif isinstance(default, str):
         if not isinstance(value, str):
             raise ConfigError(f'{where}: expected a string, got {value!r}')

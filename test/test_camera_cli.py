@@ -89,7 +89,7 @@ def test_errors_are_one_line(tmp_path, capsys):
     assert '/dev/video_missing' in err
     err = _one_line_error(capsys, ['two-point', '--image', str(blank), '--distance-m', '0.03',
                                    '--origin-px', '1,2', '--axis-px', '1,2',
-                                   '-o', str(tmp_path / 'c.yaml')], 3)
+                                   '-o', str(tmp_path / 'c.yaml')], 2)
     assert 'apart' in err
     err = _one_line_error(capsys, ['two-point', '--image', str(blank), '--distance-m', '0.03',
                                    '--origin-px', '320,400', '--axis-px', '320,100',
@@ -107,3 +107,54 @@ def test_console_script_has_no_traceback(tmp_path):
                           capture_output=True, text=True, timeout=60, env=dict(os.environ))
     assert proc.returncode == 2
     assert proc.stderr.count('\n') == 1 and 'Traceback' not in proc.stderr
+
+
+@pytest.mark.parametrize('extra, words', [
+    (['--distance-m', '0.03', '--origin-z-m', 'nan'], '--origin-z-m must be finite'),
+    (['--distance-m', '0.03', '--origin-z-m', '-inf'], '--origin-z-m must be finite'),
+    (['--distance-m', '0.03', '--origin-z-m', '1e300'], '--origin-z-m must be <='),
+    (['--distance-m', 'inf'], '--distance-m must be finite'),
+    (['--distance-m', '1e300'], '--distance-m must be <='),
+    (['--distance-m', '1e-300'], 'mm per pixel'),
+    (['--distance-m', '0'], '--distance-m must be > 0'),
+    (['--scale-px', '10,10,10,10', '--scale-distance-m', '0.01'], 'apart'),
+    (['--scale-px', '10,10,100,10', '--scale-distance-m', '0'], '> 0'),
+    (['--distance-m', '0.03', '--axis-px', '-5,100'], '--axis-px -5,100 is outside'),
+    (['--distance-m', '0.03', '--axis-px=-5,100'], '--axis-px -5,100 is outside'),
+    (['--distance-m', '0.03', '--origin-px', '320,480'], 'outside the 640x480 image'),
+    (['--distance-m', '0.03', '--origin-px', 'nan,3'], '--origin-px must be 2'),
+    (['--distance-m', '0.03', '--width', '0'], '--width'),
+])
+def test_every_bad_value_is_one_line_exit_2(tmp_path, capsys, extra, words):
+    """No NaN calibration written, no traceback: the bad value is named, exit 2."""
+    image = tmp_path / 'straight.png'
+    cv2.imwrite(str(image), np.full((480, 640, 3), 128, np.uint8))
+    out = tmp_path / 'c.yaml'
+    argv = ['two-point', '--image', str(image), '--origin-px', '320,400', '--axis-px',
+            '320,100', '-o', str(out)]
+    # later options win: the extra ones replace the good values above
+    err = _one_line_error(capsys, argv + extra, 2)
+    assert words in err, err
+    assert not out.exists()
+
+
+def test_checkerboard_bad_square_is_one_line(tmp_path, capsys):
+    image = tmp_path / 'board.png'
+    cv2.imwrite(str(image), np.full((480, 640, 3), 128, np.uint8))
+    for square in ('0', 'nan', '1e-300', '1e300'):
+        err = _one_line_error(capsys, ['checkerboard', '--image', str(image), '--board', '9x6',
+                                       '--square-m', square, '--origin-px', '320,400',
+                                       '--axis-px', '320,100', '-o', str(tmp_path / 'c.yaml')],
+                              2)
+        assert '--square-m' in err
+
+
+def test_negative_coordinates_parse_as_values():
+    """``--axis-px -5,100`` is a value, not an unknown option (whichever way it is written)."""
+    from scan_ros.cli.arguments import join_negative_values, value_options
+    from scan_ros.cli.camera_calibrate import build_parser
+    parser = build_parser()
+    argv = ['two-point', '--origin-px', '320,400', '--axis-px', '-5,100', '--distance-m', '0.03',
+            '--origin-z-m', '-0.001', '-o', 'c.yaml']
+    args = parser.parse_args(join_negative_values(argv, value_options(parser)))
+    assert args.axis_px == [-5.0, 100.0] and args.origin_z_m == -0.001

@@ -10,7 +10,14 @@
 manipulator's axis further up; +x is on the image side ``--x-side`` of that axis.
 Checkerboard: the first image shows the board in the bending plane; with three or more
 images (the board tilted differently) the lens is calibrated too. Every error is one line
-on stderr and a non-zero exit status (2 bad input, 3 calibration or camera failure).
+on stderr and a non-zero exit status (2 bad input, 3 calibration or camera failure):
+numbers must be finite and plausible for a bench (distances up to 5 m), image points inside
+the image (``--axis-px -5,100`` is read as a value, and refused as outside the image).
+
+The two-point method is a similarity: it assumes the camera looks square at the bending
+plane through a lens without distortion. A camera tilted by a few degrees already moves
+the measured tip by tenths of a millimetre (docs/interfaces.md, camera_calibrate); on the
+bench use the checkerboard method.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from scan_ros.cli.arguments import number
+from scan_ros.cli.arguments import integer, join_negative_values, number, numbers, value_options
 from scan_ros.config import ConfigError
 from scan_ros.hardware.camera.source import CameraError, quiet_opencv
 from scan_ros.hardware.camera.v4l2 import V4L2Source
@@ -36,6 +43,11 @@ from scan_ros.tracking.calibration import (
 )
 
 PROG = 'camera_calibrate'
+MAX_DISTANCE_M = 5.0      # longest distance or square side that can be meant on a bench [m]
+MAX_OFFSET_M = 1.0        # farthest origin height or plane offset [m]
+MIN_POINT_DISTANCE_PX = 5.0
+MIN_SQUARE_M = 1e-4        # smallest checkerboard square that can be printed [m]
+MIN_M_PER_PX, MAX_M_PER_PX = 1e-6, 2e-3   # plausible image scales of a bench camera
 
 
 class UsageError(ValueError):
@@ -47,22 +59,13 @@ class OneLineParser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def _numbers(count: int, name: str):
-    def parse(text: str) -> list[float]:
-        try:
-            values = [float(v) for v in text.replace(' ', '').split(',')]
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'{name} must be {count} comma-separated numbers, '
-                                             f'got {text!r}') from None
-        if len(values) != count or not all(np.isfinite(values)):
-            raise argparse.ArgumentTypeError(f'{name} must be {count} comma-separated numbers, '
-                                             f'got {text!r}')
-        return values
-    return parse
+def _positive(name: str, maximum: float = MAX_DISTANCE_M):
+    return number(name, 0.0, exclusive=True, unit='m', maximum=maximum)
 
 
-def _positive(name: str):
-    return number(name, 0.0, exclusive=True)
+def _metres(name: str):
+    """A finite offset of at most ``MAX_OFFSET_M`` either way."""
+    return number(name, -MAX_OFFSET_M, unit='m', maximum=MAX_OFFSET_M)
 
 
 def _board(text: str) -> tuple[int, int]:
@@ -84,13 +87,15 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument('--image', action='append', default=[], metavar='FILE',
                        help='calibration image (repeat for more checkerboard views)')
         p.add_argument('--device', help='grab the (first) image from this V4L2 camera')
-        p.add_argument('--width', type=int, default=1280, help='camera width (with --device)')
-        p.add_argument('--height', type=int, default=720, help='camera height (with --device)')
-        p.add_argument('--origin-px', type=_numbers(2, '--origin-px'), required=True,
+        p.add_argument('--width', type=integer('--width', 16, 8192), default=1280,
+                       help='camera width (with --device)')
+        p.add_argument('--height', type=integer('--height', 16, 8192), default=720,
+                       help='camera height (with --device)')
+        p.add_argument('--origin-px', type=numbers(2, '--origin-px'), required=True,
                        metavar='U,V', help='image point of the base point')
-        p.add_argument('--axis-px', type=_numbers(2, '--axis-px'), required=True,
+        p.add_argument('--axis-px', type=numbers(2, '--axis-px'), required=True,
                        metavar='U,V', help='image point further up the straight axis (+z)')
-        p.add_argument('--origin-z-m', type=float, default=0.005,
+        p.add_argument('--origin-z-m', type=_metres('--origin-z-m'), default=0.005,
                        help='z of the base point in scan_base [m] (default 0.005: the top of '
                        'the 5 mm robot base)')
         p.add_argument('--x-side', choices=X_SIDES, default='right',
@@ -101,15 +106,16 @@ def build_parser() -> argparse.ArgumentParser:
     common(cb)
     cb.add_argument('--board', type=_board, required=True, metavar='COLSxROWS',
                     help='inner corners, e.g. 9x6')
-    cb.add_argument('--square-m', type=_positive('--square-m'), required=True,
+    cb.add_argument('--square-m', type=number('--square-m', MIN_SQUARE_M, unit='m',
+                                              maximum=1.0), required=True,
                     help='side of one square [m]')
-    cb.add_argument('--plane-offset-m', type=float, default=0.0,
+    cb.add_argument('--plane-offset-m', type=_metres('--plane-offset-m'), default=0.0,
                     help='bending plane in front of the board (toward the camera) [m]')
     tp = sub.add_parser('two-point', help='a scale from two image points')
     common(tp)
     tp.add_argument('--distance-m', type=_positive('--distance-m'),
                     help='distance between the origin and axis points [m]')
-    tp.add_argument('--scale-px', type=_numbers(4, '--scale-px'), metavar='U1,V1,U2,V2',
+    tp.add_argument('--scale-px', type=numbers(4, '--scale-px'), metavar='U1,V1,U2,V2',
                     help='two other image points a known distance apart')
     tp.add_argument('--scale-distance-m', type=_positive('--scale-distance-m'),
                     help='their distance [m]')
@@ -156,9 +162,40 @@ def shift_origin(cal: PlaneCalibration, z_m: float) -> PlaneCalibration:
                             cal.method, cal.rms_px, dict(cal.info, origin_z_m=z_m))
 
 
+def check_points(args: argparse.Namespace, width: int, height: int) -> None:
+    """Image points must lie in the image, and each pair far enough apart to give a scale."""
+    points = [('--origin-px', args.origin_px), ('--axis-px', args.axis_px)]
+    scale = getattr(args, 'scale_px', None)
+    if scale is not None:
+        points += [('--scale-px', scale[:2]), ('--scale-px', scale[2:])]
+    for name, (u, v) in points:
+        if not (0.0 <= u <= width - 1 and 0.0 <= v <= height - 1):
+            raise UsageError(f'{name} {u:g},{v:g} is outside the {width}x{height} image')
+    pairs = [('--origin-px and --axis-px', args.origin_px, args.axis_px)]
+    if scale is not None:
+        pairs.append(('the two --scale-px points', scale[:2], scale[2:]))
+    for name, a, b in pairs:
+        if np.hypot(a[0] - b[0], a[1] - b[1]) < MIN_POINT_DISTANCE_PX:
+            raise UsageError(f'{name} must be at least {MIN_POINT_DISTANCE_PX:g} px apart')
+
+
+def check_scale(args: argparse.Namespace) -> None:
+    """A two-point scale must be one a bench camera can have."""
+    if args.scale_px is not None:
+        a, b, metres = args.scale_px[:2], args.scale_px[2:], args.scale_distance_m
+    else:
+        a, b, metres = args.origin_px, args.axis_px, args.distance_m
+    m_per_px = metres / float(np.hypot(a[0] - b[0], a[1] - b[1]))
+    if not MIN_M_PER_PX <= m_per_px <= MAX_M_PER_PX:
+        raise UsageError(f'the distance gives {1000 * m_per_px:.3g} mm per pixel; a bench '
+                         f'camera sees {1000 * MIN_M_PER_PX:g} to {1000 * MAX_M_PER_PX:g} mm '
+                         'per pixel')
+
+
 def run(args: argparse.Namespace) -> PlaneCalibration:
     images, names = load_images(args)
     h, w = images[0].shape[:2]
+    check_points(args, w, h)
     if args.method == 'checkerboard':
         cols, rows = args.board
         cal = calibrate_checkerboard(images, cols, rows, args.square_m, args.origin_px,
@@ -169,6 +206,7 @@ def run(args: argparse.Namespace) -> PlaneCalibration:
         if args.scale_px is None and args.distance_m is None:
             raise UsageError('two-point needs --distance-m (or --scale-px with '
                              '--scale-distance-m)')
+        check_scale(args)
         cal = calibrate_two_point(w, h, args.origin_px, args.axis_px, args.distance_m,
                                   args.scale_px, args.scale_distance_m, args.x_side)
     cal = shift_origin(cal, args.origin_z_m)
@@ -179,7 +217,9 @@ def run(args: argparse.Namespace) -> PlaneCalibration:
 def main(argv: Sequence[str] | None = None) -> int:
     quiet_opencv()
     try:
-        args = build_parser().parse_args(argv)
+        parser = build_parser()
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = parser.parse_args(join_negative_values(argv, value_options(parser)))
         cal = run(args)
         try:
             cal.save(args.output)
@@ -190,6 +230,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except (CalibrationError, CameraError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
+        return 3
+    except cv2.error as exc:  # OpenCV refusing degenerate data: one line, no traceback
+        lines = [line for line in str(exc).splitlines() if line.strip()] or ['failed']
+        print(f'{PROG}: error: OpenCV: {lines[-1].strip()}', file=sys.stderr)
         return 3
     mm_px = 1000.0 / cal.px_per_m((0.0, args.origin_z_m))
     extra = f', board reprojection {cal.rms_px:.3f} px' if cal.method == 'checkerboard' else ''

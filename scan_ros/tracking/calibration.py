@@ -111,6 +111,9 @@ class PlaneCalibration:
 
     def __post_init__(self) -> None:
         self.homography = np.asarray(self.homography, dtype=np.float64).reshape(3, 3)
+        if not np.all(np.isfinite(self.homography)) or not np.isfinite(
+                np.linalg.cond(self.homography)) or np.linalg.cond(self.homography) > 1e15:
+            raise CalibrationError('the pixel -> plane mapping is not finite and invertible')
         self._inverse = np.linalg.inv(self.homography)
         self._k_inv = None
         if self.camera_matrix is not None:
