@@ -115,14 +115,28 @@ def test_partial_occlusion_of_the_backbone_is_bridged(marker, bgr):
     assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.2e-3
 
 
-def test_marker_tip_survives_a_long_hidden_stretch():
+def test_marker_beyond_max_gap_is_not_trusted():
     renderer, tracker = setup('red', 640, 480)
     shape = ArcShape(np.radians(100))
-    # hide 12 mm of the middle: longer than max_gap_m, so the backbone is incomplete
+    # hide 12 mm of the middle: longer than max_gap_m, so the walk ends 20 mm before the
+    # bead; a red thing that far away is not known to be the tip
     res = tracker.measure(renderer.render(shape, occluders=[_band(0.014, 0.028, -0.05, 0.012)]))
+    assert not res.ok and res.tip_m is None
+    assert 'max_gap_m' in res.reason
+
+
+def test_marker_within_max_gap_of_the_traced_end():
+    renderer, tracker = setup('red', 640, 480)
+    shape = ArcShape(np.radians(20))
+    tip = shape.tip_position_m
+    # hide about 5 mm of backbone up to the bead (less than max_gap_m 8 mm)
+    hide = Occluder(np.array([[-0.05, tip[2] - 0.007], [0.05, tip[2] - 0.007],
+                              [0.05, tip[2] - 0.0018], [-0.05, tip[2] - 0.0018]]), BG)
+    res = tracker.measure(renderer.render(shape, occluders=[hide]))
     assert res.ok, res.reason
     assert res.backbone_m is None                 # not published as if complete
-    assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.05e-3
+    assert 0.001 < res.extra['marker_gap_m'] < 0.008
+    assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.1e-3
 
 
 @pytest.mark.parametrize('marker', ['none', 'red'])

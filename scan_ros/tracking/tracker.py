@@ -7,14 +7,21 @@ every result for plausibility before it is reported:
 * the traced path from the base to the tip must be as long as the manipulator
   (``manipulator_length_m`` within ``length_tolerance``), since the backbone does not
   stretch: a hidden tip or a walk onto something else shows up as a wrong length;
-* with a marker, the marker must sit at the end of the traced backbone (or, when part of
-  the backbone is hidden, be reachable from the end of its visible part);
+* without a marker, the tube's end face must be square to its axis (an occluder's edge
+  across the tube is not its end);
+* with a marker, the marker must lie on the traced backbone or on its continuation at
+  most ``max_gap_m`` beyond the traced end; the tip is the marker's centre moved by
+  ``-marker_offset_m`` along the backbone fitted through the last millimetres (its
+  tangent and curvature, not a chord to the nearest walk point);
 * the tip may move at most ``max_tip_jump_m + max_tip_speed_m_s * dt`` between frames,
   and a new track (at start, after a loss or after a rejected jump) is reported only once
   ``confirm_frames`` consecutive frames agree.
 
-When any check fails the result says ``lost`` and why; it never carries a stale tip.
-Nothing here imports rclpy.
+Every measured frame gets a confidence in [0, 1]: the smallest margin left to any of the
+limits above and to the image evidence (edge contrast against ``min_contrast``, width
+steadiness, the part of the backbone seen); 0 is at a limit. A frame below
+``min_confidence`` is lost, with the weakest factor as the reason. When any check fails
+the result says ``lost`` and why; it never carries a stale tip. Nothing here imports rclpy.
 """
 
 from __future__ import annotations
@@ -22,12 +29,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from scan_ros.config import setting
 from scan_ros.tracking.calibration import PlaneCalibration
 from scan_ros.tracking.marker import MARKER_COLORS, MarkerFinder
+from scan_ros.tracking.profiles import POLARITIES
 from scan_ros.tracking.tracer import Trace, TraceParams, Tracer
 
 TRACKING, ACQUIRING, LOST = 'tracking', 'acquiring', 'lost'
@@ -51,10 +58,11 @@ class TrackerConfig:
                             low=0.0001, high=0.01)
     max_gap_m: float = setting(0.008, 'longest hidden stretch of backbone bridged [m]',
                                low=0.0, high=0.05)
-    foreground: str = setting('dark', 'the manipulator is darker or brighter than the '
-                              'background', choices=('dark', 'bright'))
-    min_contrast: float = setting(20.0, 'least grey-level contrast of manipulator against '
-                                  'background', low=1.0, high=255.0)
+    foreground: str = setting('auto', 'the manipulator is darker (dark) or brighter (bright) '
+                              'than the background, or either, or differs only in colour '
+                              '(auto)', choices=POLARITIES)
+    min_contrast: float = setting(20.0, 'least contrast of each tube edge against the '
+                                  'background [grey levels]', low=1.0, high=255.0)
     marker_color: str = setting('none', 'colour of the tip marker; none = track the tube end',
                                 choices=MARKER_COLORS)
     marker_diameter_m: float = setting(0.0035, 'diameter of the tip marker [m]',
@@ -80,6 +88,9 @@ class TrackerConfig:
         low=0.0, high=0.2)
     base_exclusion_depth_m: float = setting(
         0.015, 'depth of that region below the base point [m]', low=0.0, high=0.2)
+    min_confidence: float = setting(
+        0.1, 'frames with a lower confidence (0: at a plausibility limit, 1: far from all) '
+        'are reported lost', low=0.0, high=1.0)
 
 
 @dataclass
@@ -98,6 +109,8 @@ class TrackResult:
     tip_px: np.ndarray | None = None
     trace: Trace | None = None
     duration_s: float = 0.0
+    confidence: float = 0.0                  # 0-1, see the module docs (0 when not measured)
+    factors: dict = field(default_factory=dict)   # confidence factor name -> 0-1
     extra: dict = field(default_factory=dict)
 
 
@@ -114,6 +127,89 @@ def resample(path: np.ndarray, count: int) -> np.ndarray:
         return np.repeat(path[:1], count, axis=0)
     u = np.linspace(0.0, s[-1], count)
     return np.column_stack([np.interp(u, s, path[:, i]) for i in range(path.shape[1])])
+
+
+def _arc_lengths(path: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+
+
+@dataclass
+class Placement:
+    """Where a point lies along a backbone (plane metres)."""
+
+    s_m: float                     # arc length of its foot point from the base
+    beyond_m: float                # how far past the traced end it lies (0 if not)
+    lateral_m: float               # signed distance from the backbone
+    tangent: np.ndarray            # unit tangent of the fitted backbone there
+    curvature_vector: np.ndarray   # second derivative of the fitted backbone there [1/m]
+
+
+MAX_CURVATURE_PER_STEP = 0.12     # rad of bend per walk step: above any real bend
+
+
+def place_on_backbone(points: np.ndarray, s: np.ndarray, target: np.ndarray,
+                      step_m: float, span_m: float = 0.005) -> Placement:
+    """Fit the backbone near ``target`` and find the target's foot point on the fit.
+
+    The backbone ``points`` (k, 2) at arc lengths ``s`` is fitted by a quadratic in s over
+    the ``span_m`` before the target (or before the traced end when the target lies past
+    it); the tangent and curvature there carry a marker's offset to the tip along the
+    backbone instead of along a chord between two noisy walk points.
+    """
+    seg = np.diff(points, axis=0)
+    seg_len = np.maximum(np.linalg.norm(seg, axis=1), 1e-12)
+    u = np.clip(np.einsum('ij,ij->i', target - points[:-1], seg) / seg_len ** 2, 0.0, 1.0)
+    feet = points[:-1] + u[:, None] * seg
+    i = int(np.argmin(np.linalg.norm(feet - target, axis=1)))
+    s_foot = float(s[i] + u[i] * (s[i + 1] - s[i]))
+    s_end = float(s[-1])
+    centre = min(s_foot, s_end)
+    sel = (s >= centre - span_m) & (s <= centre + 0.5 * span_m)
+    if s_foot >= s_end - 1e-12:
+        # the last point before a gap or the end is half cut by the occluder or the end
+        # face: extrapolate from the ones before it
+        sel &= s < s_end - 0.5 * step_m
+    if np.count_nonzero(sel) < 4:
+        sel = np.zeros(len(s), bool)
+        sel[np.argsort(np.abs(s - centre))[:min(4, len(s))]] = True
+    ss, pp = s[sel] - centre, points[sel]
+    deg = 2 if np.ptp(ss) > 2.5 * step_m else 1
+    coef = np.polyfit(ss, pp, deg)                   # (deg + 1, 2)
+    for _ in range(2):
+        # a point skewed by an occluder's edge or the end face must not bend the fit
+        res = np.linalg.norm(pp - np.column_stack([np.polyval(coef[:, k], ss)
+                                                   for k in range(2)]), axis=1)
+        worst = int(np.argmax(res))
+        rest = np.delete(res, worst)
+        if len(ss) <= deg + 3 or res[worst] <= max(4.0 * np.sqrt(np.mean(rest ** 2)),
+                                                   0.05 * step_m):
+            break
+        ss, pp = np.delete(ss, worst), np.delete(pp, worst, axis=0)
+        coef = np.polyfit(ss, pp, deg)
+    if deg == 2:
+        # no bend sharper than the manipulator's (about 4 rad over its length) is real
+        acc = 2.0 * coef[0]
+        limit = MAX_CURVATURE_PER_STEP / step_m
+        if np.linalg.norm(acc) > limit:
+            coef[0] *= limit / np.linalg.norm(acc)
+    der = coef[:-1] * np.arange(deg, 0, -1)[:, None]   # (np.polyder is 1-D only)
+    r0 = np.array([np.polyval(coef[:, k], 0.0) for k in range(2)])
+    t0 = np.array([np.polyval(der[:, k], 0.0) for k in range(2)])
+    t0 /= max(np.linalg.norm(t0), 1e-12)
+    acc = 2.0 * coef[0] if deg == 2 else np.zeros(2)
+    beyond = 0.0
+    if s_foot >= s_end - 1e-12:
+        # past the traced end: go along the fitted curve to the target's foot
+        beyond = max(0.0, float(np.dot(target - r0, t0)))
+        r0 = r0 + t0 * beyond + 0.5 * acc * beyond ** 2
+        t0 = t0 + acc * beyond
+        t0 /= max(np.linalg.norm(t0), 1e-12)
+        s_foot = s_end + beyond
+    normal = np.array([-t0[1], t0[0]])
+    lateral = float(np.dot(target - r0, normal))
+    # curvature vector: the part of the second derivative normal to the tangent
+    curv = normal * float(np.dot(acc, normal))
+    return Placement(s_foot, beyond, lateral, t0, curv)
 
 
 class TipGate:
@@ -185,7 +281,7 @@ class BackboneTracker:
             max_length_px=(length * (1 + cfg.length_tolerance) + cfg.marker_diameter_m
                            + cfg.max_gap_m) * ppm,
             end_zone_px=length * (1 - cfg.length_tolerance) * ppm - 2 * cfg.step_m * ppm,
-            min_contrast=cfg.min_contrast, dark=cfg.foreground == 'dark', exclusion_px=excl))
+            min_contrast=cfg.min_contrast, polarity=cfg.foreground, exclusion_px=excl))
         self.marker = None
         if cfg.marker_color != 'none':
             self.marker = MarkerFinder(cfg.marker_color, cfg.marker_diameter_m * ppm,
@@ -212,8 +308,13 @@ class BackboneTracker:
     def reset(self) -> None:
         self.gate.reset()
 
-    def _lost(self, why: str, trace: Trace | None = None) -> TrackResult:
-        return TrackResult(False, LOST, why, trace=trace)
+    def _lost(self, why: str, trace: Trace | None = None, factors: dict | None = None
+              ) -> TrackResult:
+        res = TrackResult(False, LOST, why, trace=trace)
+        if factors:
+            res.factors = factors
+            res.confidence = max(0.0, min(factors.values()))
+        return res
 
     def measure(self, image: np.ndarray) -> TrackResult:
         """One frame on its own (no temporal checks)."""
@@ -221,8 +322,7 @@ class BackboneTracker:
         if problem:
             return self._lost(problem)
         cfg = self.cfg
-        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        trace = self.tracer.trace(gray, self.base_px, self.direction_px)
+        trace = self.tracer.trace(image, self.base_px, self.direction_px)
         if trace.stop == 'left image':
             return self._lost('manipulator runs out of the image', trace)
         if len(trace.points_px) < 2:
@@ -231,78 +331,124 @@ class BackboneTracker:
         pts[0] = self.base_xz
         step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         bridged = float(np.sum(step[~trace.measured[1:]]))
-        length_nominal = cfg.manipulator_length_m
-        tol = cfg.length_tolerance * length_nominal
+        factors = self._image_factors(trace, bridged, _polyline_length(pts))
         if self.marker is not None:
-            return self._with_marker(image, trace, pts, bridged, tol)
+            return self._with_marker(image, trace, pts, bridged, factors)
         if trace.end_px is None:
             return self._lost(f'tip end not found: {trace.end_problem or trace.stop}', trace)
-        problem = self._end_not_square(trace)
-        if problem:
-            return self._lost(problem, trace)
+        factors['end_contrast'] = self._contrast_factor(trace.end_contrast)
+        skew = self._end_skew(trace)
+        allowed = max(0.2 * cfg.manipulator_diameter_m, 1.5 / self.px_per_m)
+        factors['end_square'] = 1.0 - skew / allowed
+        if skew > allowed:
+            return self._lost(f'tube end is not square ({1000 * skew:.2f} mm skew): tip hidden '
+                              'or cut by an edge', trace, factors)
         tip = self.cal.pixels_to_plane(trace.end_px[None])[0]
         path = np.vstack([pts, tip])
         length = _polyline_length(path)
-        if abs(length - length_nominal) > tol:
-            return self._lost(f'traced length {1000 * length:.1f} mm, expected '
-                              f'{1000 * length_nominal:.1f} +- {1000 * tol:.1f} mm', trace)
-        return self._result(tip, path, length, bridged, trace, trace.end_px, False)
+        problem = self._length_problem(length, factors, 'traced length')
+        if problem:
+            return self._lost(problem, trace, factors)
+        return self._result(tip, path, length, bridged, trace, trace.end_px, False, factors)
 
-    def _end_not_square(self, trace: Trace) -> str:
-        """The three end crossings must lie on a face square to the axis, in the plane."""
+    # --- confidence ---------------------------------------------------------------------
+    def _contrast_factor(self, contrast: float) -> float:
+        """0 at ``min_contrast``, 1 from three times it on."""
+        m = self.cfg.min_contrast
+        return float(np.clip((contrast - m) / (2.0 * m), 0.0, 1.0))
+
+    def _image_factors(self, trace: Trace, bridged: float, length: float) -> dict:
+        """Confidence factors of the walk itself (each 0-1)."""
+        out = {}
+        if trace.contrasts:
+            out['edge_contrast'] = self._contrast_factor(float(np.percentile(trace.contrasts,
+                                                                             20)))
+        if len(trace.widths_px) >= 3:
+            w = np.asarray(trace.widths_px)
+            spread = float(np.std(w) / max(np.median(w), 1e-9))
+            out['width_steadiness'] = float(np.clip(1.0 - spread / 0.08, 0.0, 1.0))
+        gap = self.cfg.max_gap_m
+        out['seen'] = 1.0 if bridged <= 0 else float(np.clip(1.0 - bridged / max(
+            gap, 1e-9), 0.0, 1.0)) if gap > 0 else 0.0
+        return out
+
+    def _length_problem(self, length: float, factors: dict, what: str) -> str:
+        nominal = self.cfg.manipulator_length_m
+        tol = self.cfg.length_tolerance * nominal
+        factors['length'] = 1.0 - abs(length - nominal) / tol
+        if abs(length - nominal) > tol:
+            return (f'{what} {1000 * length:.2f} mm, expected {1000 * nominal:.2f} +- '
+                    f'{1000 * tol:.2f} mm')
+        return ''
+
+    def _end_skew(self, trace: Trace) -> float:
+        """How far the three end crossings are from a face square to the axis [m]."""
         ends = self.cal.pixels_to_plane(trace.end_lines_px)
         back = self.cal.pixels_to_plane((trace.end_px - 2.0 * trace.end_direction)[None])[0]
         axis = ends[1] - back
         axis /= max(np.linalg.norm(axis), 1e-12)
-        spread = float(np.ptp((ends - ends[1]) @ axis))
-        allowed = max(0.2 * self.cfg.manipulator_diameter_m, 1.5 / self.px_per_m)
-        if spread > allowed:
-            return (f'tube end is not square ({1000 * spread:.2f} mm skew): tip hidden or '
-                    'cut by an edge')
-        return ''
+        return float(np.ptp((ends - ends[1]) @ axis))
 
+    # --- marker -------------------------------------------------------------------------
     def _with_marker(self, image: np.ndarray, trace: Trace, pts: np.ndarray, bridged: float,
-                     tol: float) -> TrackResult:
+                     factors: dict) -> TrackResult:
         cfg = self.cfg
         hint = trace.end_px if trace.end_px is not None else trace.points_px[-1]
         hit, why = self.marker.find(image, hint)
         if hit is None:
-            return self._lost(why, trace)
+            return self._lost(why, trace, factors)
+        factors['marker_area'] = float(np.clip(1.0 - abs(hit.area_ratio - 1.0) / 0.6, 0.0, 1.0))
         bead = self.cal.pixels_to_plane(hit.centre_px[None])[0]
-        dist = np.linalg.norm(pts - bead, axis=1)
-        j = int(np.argmin(dist))
-        if j > 0 and np.dot(pts[j] - pts[j - 1], bead - pts[j]) < 0:
-            j -= 1
-        path = np.vstack([pts[:j + 1], bead])
-        traced = _polyline_length(pts[:j + 1])
-        rest = float(np.linalg.norm(bead - pts[j]))
+        seen = pts[trace.measured]
+        if len(seen) < 3:
+            return self._lost('too little backbone seen to place the marker', trace, factors)
+        s_seen = _arc_lengths(pts)[trace.measured]
+        place = place_on_backbone(seen, s_seen, bead, cfg.step_m)
+        radius = 0.5 * cfg.marker_diameter_m
+        gap = max(0.0, place.beyond_m - radius)
+        factors['marker_gap'] = 1.0 - gap / max(cfg.max_gap_m, 1e-9) if cfg.max_gap_m > 0 \
+            else (1.0 if gap == 0 else 0.0)
+        if gap > cfg.max_gap_m:
+            return self._lost(f'marker is {1000 * gap:.1f} mm beyond the traced backbone '
+                              f'(at most max_gap_m {1000 * cfg.max_gap_m:.1f} mm is trusted)',
+                              trace, factors)
+        lateral_allowed = 0.5 * cfg.manipulator_diameter_m
+        factors['marker_on_axis'] = 1.0 - abs(place.lateral_m) / lateral_allowed
+        if abs(place.lateral_m) > lateral_allowed:
+            return self._lost(f'marker is {1000 * abs(place.lateral_m):.2f} mm beside the '
+                              'backbone', trace, factors)
+        # along the fitted backbone from the marker's centre to the tip
+        d = -cfg.marker_offset_m
+        tip = bead + place.tangent * d + 0.5 * place.curvature_vector * d * d
+        s_tip = place.s_m + d
+        problem = self._length_problem(s_tip, factors, 'marker places the tip at')
+        if problem:
+            return self._lost(problem, trace, factors)
         near = cfg.step_m + cfg.manipulator_diameter_m
-        expected = cfg.manipulator_length_m + cfg.marker_offset_m
-        complete = rest <= near
+        complete = gap <= near and bridged <= cfg.max_gap_m
+        path = None
         if complete:
-            length = traced + rest
-            if abs(length - expected) > tol:
-                return self._lost(f'marker is {1000 * length:.1f} mm along the backbone, '
-                                  f'expected {1000 * expected:.1f} +- {1000 * tol:.1f} mm', trace)
-        elif rest > expected - traced + tol:
-            return self._lost(f'marker is {1000 * rest:.1f} mm from the visible backbone: '
-                              'out of reach', trace)
-        tangent = bead - path[-2]
-        tangent = tangent / max(np.linalg.norm(tangent), 1e-12)
-        tip = bead - cfg.marker_offset_m * tangent
-        path[-1] = tip
-        length = _polyline_length(path) if complete else None
-        res = self._result(tip, path if complete else None, length, bridged, trace,
-                           hit.centre_px, True)
+            s_all = _arc_lengths(pts)
+            path = np.vstack([pts[s_all < s_tip - 0.25 * cfg.step_m], tip])
+        res = self._result(tip, path, s_tip if complete else None, bridged, trace,
+                           hit.centre_px, True, factors)
         res.extra['marker_area_ratio'] = hit.area_ratio
+        res.extra['marker_gap_m'] = gap
         return res
 
     def _result(self, tip_xz: np.ndarray, path_xz: np.ndarray | None, length: float | None,
-                bridged: float, trace: Trace, tip_px: np.ndarray, marker: bool) -> TrackResult:
+                bridged: float, trace: Trace, tip_px: np.ndarray, marker: bool,
+                factors: dict) -> TrackResult:
         reach = self.cfg.manipulator_length_m * (1 + self.cfg.length_tolerance) \
             + abs(self.cfg.marker_offset_m)
         if np.linalg.norm(tip_xz - self.base_xz) > reach:
-            return self._lost('tip farther from the base than the manipulator is long', trace)
+            return self._lost('tip farther from the base than the manipulator is long', trace,
+                              factors)
+        confidence = float(max(0.0, min(factors.values()))) if factors else 1.0
+        if confidence < self.cfg.min_confidence:
+            weakest = min(factors, key=factors.get)
+            return self._lost(f'confidence {confidence:.2f} below min_confidence '
+                              f'{self.cfg.min_confidence:.2f} ({weakest})', trace, factors)
         tip = np.array([tip_xz[0], 0.0, tip_xz[1]])
         backbone = None
         if path_xz is not None:
@@ -310,7 +456,7 @@ class BackboneTracker:
             backbone = np.column_stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]])
         return TrackResult(True, TRACKING, tip_m=tip, backbone_m=backbone, length_m=length,
                            bridged_m=bridged, used_marker=marker, tip_px=np.asarray(tip_px),
-                           trace=trace)
+                           trace=trace, confidence=confidence, factors=factors)
 
     def _check_frame(self, image: np.ndarray) -> str:
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8:

@@ -1,0 +1,202 @@
+"""Where the tube crosses a short line across it: edge pairs in a colour profile.
+
+A cross profile is a strip of a few parallel lines across the predicted centreline,
+sampled in the image's own colours (grey images work too) and averaged along the tube.
+The tube is found by its two edges, not by a threshold between one global foreground
+and background level, so that
+
+* it may be darker or brighter than the background, or differ only in hue
+  (``polarity`` auto), and shading across the tube or a gradient along the table do not
+  move it;
+* an edge is a step in colour between the box means on its two sides (a box-difference
+  filter about 0.12 diameters wide), located at the peak of the step's size to a fraction
+  of a pixel; the step's size is the edge contrast in grey levels;
+* the tube is the pair of edges about one diameter apart whose inside differs from both
+  outsides the same way, with the best contrast, nearest the prediction. A cast shadow
+  beside the tube is told apart by its width (tube and shadow together are too wide to be
+  the tube) and by where it is (beside the prediction, not on it); a thin cable or a
+  ruler's edge has no partner edge a diameter away.
+
+Only the strip is read, so the cost does not grow with the image size. Nothing here
+imports rclpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+POLARITIES = ('auto', 'dark', 'bright')
+
+
+@dataclass
+class ProfileHit:
+    """The tube in one cross profile (pixels across the profile, colours 0-255)."""
+
+    offset_px: float            # tube centre from the profile's centre, along its normal
+    width_px: float
+    contrast: float             # the weaker of the two edge steps [grey levels]
+    colours: np.ndarray         # (3, C): inside, just outside the left edge (negative
+    #                             offsets) and just outside the right edge
+
+    @property
+    def inside(self) -> np.ndarray:
+        return self.colours[0]
+
+
+class CrossProfiler:
+    """Samples cross profiles and finds the tube in them; no per-frame state."""
+
+    LINES = 5                      # parallel lines per profile, averaged
+
+    def __init__(self, diameter_px: float, step_px: float, min_contrast: float,
+                 polarity: str = 'auto') -> None:
+        if polarity not in POLARITIES:
+            raise ValueError(f'polarity must be one of {", ".join(POLARITIES)}')
+        d = float(diameter_px)
+        self.diameter_px = d
+        self.min_contrast = float(min_contrast)
+        self.polarity = polarity
+        self.half = 1.6 * d + 4.0                       # half length of a profile [px]
+        spacing = 0.5 if d < 16 else min(1.5, d / 32.0)
+        n = int(min(160, max(24, np.ceil(2 * self.half / spacing))))
+        s = np.linspace(-self.half, self.half, n).astype(np.float32)
+        self.n = n
+        self.ds = float(s[1] - s[0])
+        self.s = s
+        a = 0.3 * min(step_px, d)
+        o = np.linspace(-a, a, self.LINES).astype(np.float32)
+        self._along = float(a)                          # half the strip's length along
+        self._line_gap = float(o[1] - o[0]) if self.LINES > 1 else 0.0
+        # box half-width of the step detector, in samples
+        self.h = h = int(max(1, round(0.12 * d / self.ds)))
+        self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[:, None]
+        self._reach = 0.6 * d                           # centre at most this far off [px]
+
+    # --- sampling -----------------------------------------------------------------------
+    def sample(self, image: np.ndarray, cx: float, cy: float, dx: float, dy: float
+               ) -> tuple[np.ndarray, int, int]:
+        """Profile across direction (dx, dy) at (cx, cy): (n, C) sums of the lines' colours
+        and the index range [k0, k1) of samples that lie inside the image."""
+        half, a, ds, da = self.half, self._along, self.ds, self._line_gap
+        # strip sample (k, l) -> image point; one warpAffine reads the whole strip
+        ox, oy = cx + half * dy - a * dx, cy - half * dx - a * dy
+        m = np.array([[-dy * ds, dx * da, ox], [dx * ds, dy * da, oy]], np.float64)
+        raw = cv2.warpAffine(image, m, (self.n, self.LINES),
+                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REPLICATE)
+        v = np.add.reduce(raw, axis=0, dtype=np.float32)
+        if v.ndim == 1:
+            v = v[:, None]
+        h, w = image.shape[:2]
+        # the strip's corners (plain floats: cheaper than testing every sample)
+        ux, uy = -dy * 2 * half, dx * 2 * half
+        vx, vy = dx * 2 * a, dy * 2 * a
+        xs = (ox, ox + ux, ox + vx, ox + ux + vx)
+        ys = (oy, oy + uy, oy + vy, oy + uy + vy)
+        if min(xs) >= 0.0 and min(ys) >= 0.0 and max(xs) <= w - 1 and max(ys) <= h - 1:
+            return v, 0, self.n
+        k = np.arange(self.n)
+        ok = np.ones(self.n, bool)
+        for line in (0.0, 2 * a):
+            x = ox + line * dx - k * ds * dy
+            y = oy + line * dy + k * ds * dx
+            ok &= (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0:
+            return v, 0, 0
+        return v, int(idx[0]), int(idx[-1]) + 1
+
+    # --- edges --------------------------------------------------------------------------
+    def steps(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Box-difference steps of a profile of line sums ``v`` (n, C).
+
+        Returns the (n, C) step vectors (box sums: ``h`` samples after k minus the ``h``
+        before; meaningful for h <= k < n - h) and the (n,) squared step sizes;
+        ``sqrt(size2) * step_scale(C)`` is the step in grey levels.
+        """
+        step = cv2.filter2D(v, -1, self._kernel, borderType=cv2.BORDER_REPLICATE)
+        if step.ndim == 1:
+            step = step[:, None]
+        return step, np.einsum('ij,ij->i', step, step)
+
+    def step_scale(self, channels: int) -> float:
+        """Factor from a box-sum step size to grey levels (RMS over the channels)."""
+        return 1.0 / (self.h * self.LINES * math.sqrt(channels))
+
+    def locate(self, v: np.ndarray, k0: int = 0, k1: int | None = None,
+               predicted_px: float = 0.0, width_px: float | None = None) -> ProfileHit | None:
+        """The tube in profile ``v`` (line sums from :meth:`sample`) near ``predicted_px``.
+
+        ``width_px`` is the width expected (the tube's recent width; default its diameter).
+        None when no pair of edges about that far apart with ``min_contrast`` is there.
+        """
+        n, h = self.n, self.h
+        k1 = n if k1 is None else k1
+        step, size2 = self.steps(v)
+        lo, hi = max(k0 + h, 1), min(k1 - h - 1, n - 1)
+        if hi - lo < 2:
+            return None
+        scale = self.step_scale(v.shape[1])
+        floor2 = (0.5 * self.min_contrast / scale) ** 2
+        d = size2[lo - 1:hi + 1]
+        mid = d[1:-1]
+        peak = mid >= d[:-2]
+        peak &= mid > d[2:]
+        peak &= mid >= floor2
+        peaks = (lo + np.flatnonzero(peak)).tolist()
+        count = len(peaks)
+        if count < 2:
+            return None
+        sq = size2.tolist()
+        sizes, pos_px = [], []
+        ds, half = self.ds, self.half
+        for k in peaks:
+            a, b, c = math.sqrt(sq[k - 1]), math.sqrt(sq[k]), math.sqrt(sq[k + 1])
+            den = a - 2.0 * b + c
+            frac = 0.5 * (a - c) / den if den < 0 else 0.0
+            frac = -0.5 if frac < -0.5 else (0.5 if frac > 0.5 else frac)
+            sizes.append(b * scale)
+            pos_px.append((k + frac) * ds - half)
+        width = self.diameter_px if width_px is None else float(width_px)
+        g = step[peaks].tolist()
+        lo_w, hi_w = 0.7 * width, 1.4 * width
+        polarity = self.polarity
+        reach, spread_w, spread_c = self._reach, 0.15 * width, 0.3 * self.diameter_px
+        best, best_score = None, 0.0
+        for i in range(count - 1):
+            pi, gi = pos_px[i], g[i]
+            for j in range(i + 1, count):
+                wij = pos_px[j] - pi
+                if wij < lo_w:
+                    continue
+                if wij > hi_w:
+                    break
+                gj = g[j]
+                if polarity == 'dark' and not (sum(gi) < 0 < sum(gj)):
+                    continue
+                if polarity == 'bright' and not (sum(gi) > 0 > sum(gj)):
+                    continue
+                # the inside differs from both outsides the same way (shading and a shadow
+                # on one side change how much, not which way)
+                if sum(x * y for x, y in zip(gi, gj, strict=True)) >= 0.0:
+                    continue
+                off = 0.5 * (pi + pos_px[j]) - predicted_px
+                if abs(off) > reach:
+                    continue
+                contrast = min(sizes[i], sizes[j])
+                score = contrast * math.exp(-((wij - width) / spread_w) ** 2
+                                            - (off / spread_c) ** 2)
+                if score > best_score:
+                    best, best_score = (i, j, wij, contrast), score
+        if best is None or best[3] < self.min_contrast:
+            return None
+        i, j, wij, contrast = best
+        pa, pb = peaks[i], peaks[j]
+        # colours: the middle of the tube, and one box beyond each edge
+        pick = [(pa + pb) // 2, max(pa - h - 1, 0), min(pb + h + 1, n - 1)]
+        colours = v[pick] * (1.0 / self.LINES)
+        return ProfileHit(0.5 * (pos_px[i] + pos_px[j]), wij, contrast, colours)
