@@ -33,6 +33,7 @@ setup(
             'scan_report = scan_ros.cli.scan_report:main',
             'camera_node = scan_ros.nodes.camera_node:main',
             'camera_calibrate = scan_ros.cli.camera_calibrate:main',
+            'camera_track = scan_ros.cli.camera_track:main',
             'tension_node = scan_ros.nodes.tension_node:main',
             'servo_node = scan_ros.nodes.servo_node:main',
         ],

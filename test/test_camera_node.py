@@ -98,6 +98,8 @@ def test_sim_camera_publishes_tip_backbone_error_and_diagnostics(ros_context, sp
         assert float(values(cam)['capture_rate_hz']) > 10
         assert 'dropped_frames' in values(cam)
         assert values(track)['state'] == 'tracking' and values(track)['marker'] == 'True'
+        assert 0.0 < float(values(track)['confidence']) <= 1.0
+        assert values(track)['confidence_limited_by']
     finally:
         node.destroy_node()
 

@@ -18,7 +18,6 @@ import dataclasses
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -32,8 +31,8 @@ from rclpy.time import Time
 from sensor_msgs.msg import CompressedImage, Image
 
 from scan_ros import names
-from scan_ros.config import ConfigError, field_info, from_mapping, setting
-from scan_ros.hardware.camera.config import CameraSourceConfig, make_source
+from scan_ros.config import ConfigError, field_info, from_mapping
+from scan_ros.hardware.camera.config import CameraNodeConfig, CameraSourceConfig, make_source
 from scan_ros.hardware.camera.pushed import PushSource, image_from_fields
 from scan_ros.hardware.camera.sim import (
     SimCameraConfig,
@@ -48,26 +47,6 @@ from scan_ros.nodes.runner import run_node
 from scan_ros.tracking.annotate import annotate
 from scan_ros.tracking.calibration import PlaneCalibration
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig, TrackResult
-
-
-@dataclass
-class CameraNodeConfig(CameraSourceConfig, TrackerConfig, SimCameraConfig):
-    """Every camera_node parameter: source, tracking, simulated camera and these."""
-
-    calibration_file: str = setting('', 'calibration YAML written by camera_calibrate; empty '
-                                    'with source sim = the simulated camera\'s exact model',
-                                    read_only=True)
-    frame_id: str = setting(names.BASE_FRAME, 'frame of the published tip and backbone',
-                            read_only=True)
-    publish_debug_image: bool = setting(False, 'publish the annotated JPEG debug image')
-    debug_image_rate_hz: float = setting(5.0, 'most debug images per second', low=0.1,
-                                         high=120.0)
-    debug_jpeg_quality: int = setting(80, 'JPEG quality of the debug image', low=10, high=100)
-    prediction_timeout_s: float = setting(0.5, 'a model/tip older than this is not compared',
-                                          low=0.0, high=60.0)
-    no_frame_timeout_s: float = setting(2.0, 'diagnostics ERROR after this long without a '
-                                        'frame [s]', low=0.1, high=600.0)
-
 
 TRACKER_FIELDS = tuple(f.name for f, _ in field_info(TrackerConfig))
 
@@ -300,6 +279,9 @@ class CameraNode(Node):
         if res is None:
             return diag.status(name, diag.WARN, 'no frame tracked yet', values=values)
         values['state'] = res.state
+        values['confidence'] = f'{res.confidence:.2f}'
+        if res.factors:
+            values['confidence_limited_by'] = min(res.factors, key=res.factors.get)
         if res.ok:
             values.update(tip_x_m=f'{res.tip_m[0]:.5f}', tip_z_m=f'{res.tip_m[2]:.5f}',
                           marker=res.used_marker, bridged_m=f'{res.bridged_m:.4f}')

@@ -12,7 +12,8 @@ GREEN, YELLOW, CYAN = (60, 200, 60), (0, 220, 255), (230, 200, 0)
 
 def annotate(image: np.ndarray, result: TrackResult | None, base_px: np.ndarray | None = None,
              text: str = '') -> np.ndarray:
-    """A copy of ``image``: the walk (green, bridged yellow), the tip (white cross), the state."""
+    """A copy of ``image``: the walk (green, bridged yellow), the tip (white cross), the state
+    and the confidence."""
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     h = out.shape[0]
     scale = max(0.4, h / 900.0)
@@ -35,6 +36,8 @@ def annotate(image: np.ndarray, result: TrackResult | None, base_px: np.ndarray 
         state = result.state if result.ok else f'{result.state}: {result.reason}'
         if result.ok and result.tip_m is not None:
             state += f'  tip x {1000 * result.tip_m[0]:.2f} z {1000 * result.tip_m[2]:.2f} mm'
+        if result.factors:
+            state += f'  confidence {result.confidence:.2f}'
         text = f'{text}  {state}' if text else state
     if text:
         cv2.putText(out, text, (8, int(24 * scale) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * scale,

@@ -6,14 +6,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from scan_ros import names
 from scan_ros.config import setting
 from scan_ros.hardware.camera.pushed import PushSource
 from scan_ros.hardware.camera.render import RenderStyle
 from scan_ros.hardware.camera.replay import FileSource
-from scan_ros.hardware.camera.sim import SimulatedCamera, straight_shape_source
+from scan_ros.hardware.camera.sim import SimCameraConfig, SimulatedCamera, straight_shape_source
 from scan_ros.hardware.camera.source import CameraError, FrameSource
 from scan_ros.hardware.camera.v4l2 import PIXEL_FORMATS, V4L2Source
 from scan_ros.tracking.calibration import CameraModel
+from scan_ros.tracking.tracker import TrackerConfig
 
 SOURCES = ('v4l2', 'file', 'topic', 'sim')
 
@@ -41,6 +43,29 @@ class CameraSourceConfig:
                                   low=0.0, high=1000.0, read_only=True)
     reconnect_interval_s: float = setting(1.0, 'wait before reopening a failed camera [s]',
                                           low=0.05, high=60.0, read_only=True)
+
+
+@dataclass
+class CameraNodeConfig(CameraSourceConfig, TrackerConfig, SimCameraConfig):
+    """Every camera_node parameter: source, tracking, simulated camera and these.
+
+    Here rather than in the node so that the offline tools (camera_track) read the same
+    parameter files without rclpy.
+    """
+
+    calibration_file: str = setting('', 'calibration YAML written by camera_calibrate; empty '
+                                    'with source sim = the simulated camera\'s exact model',
+                                    read_only=True)
+    frame_id: str = setting(names.BASE_FRAME, 'frame of the published tip and backbone',
+                            read_only=True)
+    publish_debug_image: bool = setting(False, 'publish the annotated JPEG debug image')
+    debug_image_rate_hz: float = setting(5.0, 'most debug images per second', low=0.1,
+                                         high=120.0)
+    debug_jpeg_quality: int = setting(80, 'JPEG quality of the debug image', low=10, high=100)
+    prediction_timeout_s: float = setting(0.5, 'a model/tip older than this is not compared',
+                                          low=0.0, high=60.0)
+    no_frame_timeout_s: float = setting(2.0, 'diagnostics ERROR after this long without a '
+                                        'frame [s]', low=0.1, high=600.0)
 
 
 def make_source(cfg: CameraSourceConfig, *, sim_camera: CameraModel | None = None,
