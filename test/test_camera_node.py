@@ -195,3 +195,64 @@ def test_rig_parameter_files_load():
     real = load_section(CameraNodeConfig, config_path('real_rig.yaml'), 'camera_node')
     assert sim.source == 'sim' and sim.marker_color == 'red'
     assert real.source == 'v4l2' and real.pixel_format == 'MJPG'
+
+
+def _replay(ros_context, spin, folder, cal, count):
+    """Replay ``folder`` through camera_node once; the published tips and the node."""
+    node, probe, ex = make(ros_context, SMALL + [
+        Parameter('source', value='file'), Parameter('file_path', value=str(folder)),
+        Parameter('file_rate_hz', value=1000.0), Parameter('calibration_file', value=str(cal)),
+        Parameter('marker_color', value='red')])
+    try:
+        assert spin(ex, lambda: node.grabber.finished and node.grabber.take() is None
+                    and node.processed >= count, 20.0), (node.processed, count)
+        spin(ex, lambda: False, 0.3)          # the last tips in flight
+        return [(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
+                 np.array([m.point.x, m.point.z])) for m in probe.got['tip']], node.processed
+    finally:
+        node.destroy_node()
+
+
+def test_replay_tracks_every_frame_in_order_on_its_own_clock(ros_context, spin, tmp_path):
+    """The same recording gives the same answer however busy the machine is.
+
+    Replayed at 1000 frames/s, far faster than tracking: a live camera's newest-frame-wins
+    capture would skip frames (which ones depends on the machine's load) and stamp them
+    when read, so the jump check would pass or hold back the jump between the two shapes
+    at random. A replay is lossless and stamped on the recording's clock.
+    """
+    cam = sim_camera_model(640, 480, SimCameraConfig())
+    cal = tmp_path / 'cal.yaml'
+    PlaneCalibration.from_camera_model(cam).save(cal)
+    renderer = ManipulatorRenderer(cam, RenderStyle(marker='red', noise_std=3.0))
+    a, b = ArcShape(0.3), ArcShape(1.4)
+    folder = tmp_path / 'run'
+    folder.mkdir()
+    for i in range(8):
+        cv2.imwrite(str(folder / f'{i:03d}.png'), renderer.render(a if i < 4 else b, i))
+    jump = np.linalg.norm(a.tip_position_m - b.tip_position_m)
+    assert jump > 0.002 + 0.3 * 0.001 * 5          # more than the gate allows in 5 frames
+    tips, processed = _replay(ros_context, spin, folder, cal, 8)
+    assert processed == 8                           # not one frame skipped
+    # frame 0 starts a track (confirmed by frame 1), frame 4 jumps (held back, confirmed
+    # by frame 5): 3 tips of a, then 3 of b, in order
+    truth = [a.tip_position_m[[0, 2]]] * 3 + [b.tip_position_m[[0, 2]]] * 3
+    assert len(tips) == 6
+    for (_, tip), true in zip(tips, truth, strict=True):
+        assert np.linalg.norm(tip - true) < 0.1e-3
+    stamps = np.array([s for s, _ in tips])
+    assert np.allclose(np.diff(stamps), [1e-3, 1e-3, 2e-3, 1e-3, 1e-3], atol=2e-6)
+
+
+def test_a_second_tip_publisher_is_reported(ros_context, spin):
+    """Tips of two camera nodes on one topic would interleave into a wrong track."""
+    node, probe, ex = make(ros_context, SMALL, shape_source=lambda: ArcShape(0.5))
+    other = Node('other_camera', namespace=names.DEFAULT_NAMESPACE, context=ros_context)
+    other.create_publisher(PointStamped, names.CAMERA_TIP, qos_profile_sensor_data)
+    try:
+        assert spin(ex, lambda: (s := probe.status('tracking')) is not None
+                    and s.level == DiagnosticStatus.WARN and 'other node' in s.message, 5.0)
+        assert values(probe.status('tracking'))['other_tip_publishers'] == '1'
+    finally:
+        other.destroy_node()
+        node.destroy_node()

@@ -275,6 +275,12 @@ class CameraNode(Node):
                   'tracking_ms_mean': f'{1000 * float(np.mean(times)) if times else 0.0:.2f}'}
         if self.problem:
             return diag.status(name, diag.ERROR, self.problem, values=values)
+        others = self.count_publishers(names.CAMERA_TIP) - 1
+        if others > 0:
+            # two camera nodes on one topic: a subscriber would take their tips as one track
+            values['other_tip_publishers'] = others
+            return diag.status(name, diag.WARN, f'{others} other node(s) publish '
+                               f'{names.CAMERA_TIP}: their tips mix with these', values=values)
         res = self.result
         if res is None:
             return diag.status(name, diag.WARN, 'no frame tracked yet', values=values)

@@ -18,7 +18,15 @@ class FileSource(FrameSource):
 
     ``rate_hz`` 0 replays a video at its recorded rate and a folder at 30 frames/s;
     ``loop`` starts again at the end, otherwise the end raises :class:`EndOfStreamError`.
+
+    A replay gives the same answer on every run: it is lossless (every frame is tracked,
+    in order; a slow consumer slows the replay down instead of skipping frames) and each
+    frame is stamped on the recording's own clock (open time + frame number / rate), not
+    when a busy machine happened to read it, so the tracker's jump and speed checks see
+    the recording's timing.
     """
+
+    lossless = True
 
     def __init__(self, path: str | os.PathLike, rate_hz: float = 0.0, loop: bool = False
                  ) -> None:
@@ -32,6 +40,7 @@ class FileSource(FrameSource):
         self._seq = 0
         self._next_due = 0.0
         self._period = 1 / 30.0
+        self._clock0 = 0.0
 
     def open(self) -> None:
         self.close()
@@ -54,6 +63,8 @@ class FileSource(FrameSource):
         self._period = 1.0 / rate
         self._index = 0
         self._next_due = time.monotonic()
+        if self._seq == 0:
+            self._clock0 = time.time()      # the recording's clock starts at the first open
 
     def close(self) -> None:
         if self._cap is not None:
@@ -96,8 +107,9 @@ class FileSource(FrameSource):
             time.sleep(wait)
         image, name = self._next_image()
         self._next_due = max(self._next_due + self._period, time.monotonic() - self._period)
+        stamp = self._clock0 + self._seq * self._period
         self._seq += 1
-        return Frame(image, time.time(), self._seq, {'file': name})
+        return Frame(image, stamp, self._seq, {'file': name})
 
     def info(self) -> dict[str, str]:
         return {'file': str(self.path), 'rate_hz': f'{1.0 / self._period:g}',

@@ -48,9 +48,16 @@ class Frame:
 
 
 class FrameSource(abc.ABC):
-    """A camera-like producer of frames."""
+    """A camera-like producer of frames.
+
+    ``lossless`` sources (a replayed recording) must have every frame processed, in
+    order: the capture thread waits for each frame to be taken before reading the next,
+    instead of replacing it, so that a replay gives the same answer however busy the
+    machine is. A live camera is not lossless: the newest frame wins.
+    """
 
     name: str = 'camera'
+    lossless: bool = False
 
     @abc.abstractmethod
     def open(self) -> None:
@@ -85,7 +92,8 @@ class FrameGrabber:
     """Reads a source in a background thread, keeping only the newest frame.
 
     A frame replaced before anyone took it counts as dropped; gaps in the source's own
-    frame counter count too. A failing source is closed and reopened every
+    frame counter count too. A ``lossless`` source is not read ahead of the consumer: the
+    thread waits until the last frame was taken (nothing is dropped). A failing source is closed and reopened every
     ``reconnect_interval_s``; a replay that ended stops the thread (``finished``).
     ``on_frame`` is called from the thread after each new frame (e.g. to wake an executor).
     """
@@ -96,6 +104,7 @@ class FrameGrabber:
         self.reconnect_interval_s = reconnect_interval_s
         self.on_frame = on_frame
         self._lock = threading.Lock()
+        self._taken_cond = threading.Condition(self._lock)
         self._latest: Frame | None = None
         self._taken = True
         self._stop = threading.Event()
@@ -120,6 +129,8 @@ class FrameGrabber:
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
+        with self._taken_cond:
+            self._taken_cond.notify_all()
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
@@ -148,6 +159,8 @@ class FrameGrabber:
                     self._fail(exc)
                     self._stop.wait(self.reconnect_interval_s)
                     continue
+            if self.source.lossless and not self._wait_taken(0.2):
+                continue
             try:
                 frame = self.source.read(timeout_s=0.2)
             except EndOfStreamError as exc:
@@ -165,6 +178,12 @@ class FrameGrabber:
                 continue
             if frame is not None:
                 self._store(frame)
+
+    def _wait_taken(self, timeout_s: float) -> bool:
+        """Wait until the last frame was taken (a lossless replay); False on timeout."""
+        with self._taken_cond:
+            return self._taken_cond.wait_for(lambda: self._taken or self._stop.is_set(),
+                                             timeout_s) and not self._stop.is_set()
 
     def _store(self, frame: Frame) -> None:
         with self._lock:
@@ -189,6 +208,7 @@ class FrameGrabber:
             if self._taken or self._latest is None:
                 return None
             self._taken = True
+            self._taken_cond.notify_all()
             return self._latest
 
     def wait(self, timeout_s: float) -> Frame | None:
