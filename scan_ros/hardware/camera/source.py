@@ -93,8 +93,9 @@ class FrameGrabber:
 
     A frame replaced before anyone took it counts as dropped; gaps in the source's own
     frame counter count too. A ``lossless`` source is not read ahead of the consumer: the
-    thread waits until the last frame was taken (nothing is dropped). A failing source is closed and reopened every
-    ``reconnect_interval_s``; a replay that ended stops the thread (``finished``).
+    thread waits until the last frame was taken (nothing is dropped). A failing source is
+    closed and reopened every ``reconnect_interval_s``; a replay that ended stops the
+    thread (``finished``).
     ``on_frame`` is called from the thread after each new frame (e.g. to wake an executor).
     """
 
