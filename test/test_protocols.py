@@ -76,7 +76,9 @@ def test_stiffness_series_with_and_without_tension():
 class FirstOrderRig(RigIO):
     """A toy plant with a known time constant, on a simulated clock (no sleeping)."""
 
-    def __init__(self, tau_s=0.2, noise=0.0, tip_moves=True, abort_at=None):
+    def __init__(self, tip_seen=None, tau_s=0.2, noise=0.0, tip_moves=True, abort_at=None):
+        self.tip_seen = tip_seen          # t -> False while the camera has lost the tip
+        self.last_tip = (None, None)
         self.t = 0.0
         self.tau = tau_s
         self.target = {'cable_a': 0.0, 'cable_b': 0.0}
@@ -104,9 +106,15 @@ class FirstOrderRig(RigIO):
     def snapshot(self, full=False):
         t = {c: v + self.noise * self.rng.normal() for c, v in self.tension.items()}
         tip = np.array([0.01 * self.tension['cable_a'], 0.0, 0.038])
+        model_tip = tip + [0.0004, 0.0, 0.0]
+        stamp = self.t if self.tip_moves or self.t < 1 else 0.5
+        if self.tip_seen is not None:
+            # a lost frame publishes nothing: the newest tip stays the one seen last
+            if self.tip_seen(self.t):
+                self.last_tip = (tip, stamp)
+            tip, stamp = self.last_tip
         return Snapshot(time_s=self.t, tensions_n=t, tension_stamp_s=self.t, tip_m=tip,
-                        tip_stamp_s=self.t if self.tip_moves or self.t < 1 else 0.5,
-                        model_tip_m=tip + [0.0004, 0.0, 0.0])
+                        tip_stamp_s=stamp, model_tip_m=model_tip)
 
     def set_tensions(self, setpoints_n):
         self.target = dict(setpoints_n)
@@ -176,6 +184,30 @@ def test_runner_fails_when_steps_keep_not_settling():
         runner.run()
     assert len(runner.records) == 2 and rig.safe and runner.state == 'failed'
     assert rig.reports[-1].state == 'failed'
+
+
+def test_runner_copes_with_lost_camera_frames():
+    """The camera losing the tip now and then (no tip published) still lets steps settle,
+    on the frames that were tracked; the record has the tracked tip."""
+    steps = build_steps(ProtocolConfig(tension_max_n=1.0, cycles=1))
+    rig = FirstOrderRig(tip_seen=lambda t: int(t / 0.1) % 3 != 0, tau_s=0.05)
+    settle = SettleConfig(settle_window_s=0.3, settle_timeout_s=3.0, min_dwell_s=0.1,
+                          tip_tolerance_m=1e-3)
+    records = ProtocolRunner(steps, rig, settle).run()
+    assert all(r['settled'] for r in records)
+    assert all(r['tip_samples'] >= 3 and math.isfinite(r['tip_x_m']) for r in records)
+
+
+def test_runner_blames_the_camera_when_the_tip_is_never_tracked():
+    steps = build_steps(ProtocolConfig())
+    rig = FirstOrderRig(tip_seen=lambda t: False, tau_s=0.05)
+    settle = SettleConfig(settle_window_s=0.2, settle_timeout_s=0.5, max_unsettled_in_a_row=2)
+    runner = ProtocolRunner(steps, rig, settle)
+    with pytest.raises(RigNotFollowingError, match='camera') as info:
+        runner.run()
+    assert 'servo' not in str(info.value)
+    assert all(math.isnan(r['tip_x_m']) and 'tip' in r['settle_problem']
+               for r in runner.records)
 
 
 def test_runner_abort_runs_safe_stop_and_keeps_finished_records():

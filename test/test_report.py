@@ -18,8 +18,9 @@ from scan_ros.recording import StepLog, write_run_info
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _stiffness_run(path: Path, params) -> None:
-    """Rows a perfect rig with ``params`` would record for the stiffness protocol."""
+def _stiffness_run(path: Path, params, lost: tuple[int, ...] = ()) -> None:
+    """Rows a perfect rig with ``params`` would record for the stiffness protocol; the steps
+    ``lost`` (numbers) had no tracked tip (the camera lost it: NaN, as the runner writes)."""
     model = ScanModel(params)
     log = StepLog(path, ['step', 'label'])
     write_run_info(path, {'protocol': 'stiffness', 'protocol_config': {'force_direction': 1.0}})
@@ -27,6 +28,8 @@ def _stiffness_run(path: Path, params) -> None:
                                         force_max_n=0.3, force_step_n=0.1)):
         t = s.tensions_n['cable_a']
         tip = model.solve(t, 0.0, tip_force_n=s.tip_force_n).tip_position_m
+        if s.index + 1 in lost:
+            tip = np.full(3, np.nan)
         log.append({'step': s.index + 1, 'label': s.label, 'protocol': s.protocol,
                     'cycle': s.cycle, 'direction': s.direction, 'sliding': s.sliding,
                     'settled': True, 'setpoint_cable_a_n': t, 'setpoint_cable_b_n': 0.0,
@@ -54,6 +57,21 @@ def test_stiffness_report_measures_what_the_model_predicts(tmp_path):
     for name in summary['plots']:
         assert (out / name).stat().st_size > 0
     assert 'Lateral stiffness' in (out / 'summary.md').read_text()
+
+
+def test_report_copes_with_steps_the_camera_lost(tmp_path):
+    """Steps without a tracked tip are counted and left out, not plotted as zeros or NaN."""
+    params = load_parameters()
+    run = tmp_path / 'stiff'
+    _stiffness_run(run, params, lost=(3, 6))
+    out = make_report([run])
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['steps_without_tip'] == 2
+    for series in summary['lateral'].values():
+        assert all(np.isfinite(series['displacement_m']))
+        assert len(series['force_n']) == 2               # one of three forces lost each
+    for name in summary['plots']:
+        assert (out / name).stat().st_size > 0
 
 
 def test_lateral_series_needs_a_zero_force_reference():

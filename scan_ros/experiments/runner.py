@@ -242,6 +242,20 @@ class SettleDetector:
         return out
 
 
+def _not_following(count: int, step: Step, record: dict[str, Any]) -> str:
+    """Why a run stops after ``count`` unsettled steps: the camera or the servos."""
+    problem = record.get('settle_problem', '')
+    if 'tracked tip' in problem:
+        return (f'{count} steps in a row did not settle (last: {step.label}: {problem}): '
+                'is the camera tracking the tip? (see camera_node: tracking diagnostics, '
+                'or check the camera with camera_track)')
+    cable = _bending(step)
+    return (f'{count} steps in a row did not settle (last: {step.label}, tension '
+            f'{record.get(f"tension_{cable}_n", math.nan):.3f} N for '
+            f'{step.tensions_n[cable]:.3f} N): is the servo node tracking the setpoints? '
+            '(see its diagnostics)')
+
+
 def _xyz(prefix: str, value: np.ndarray | None) -> dict[str, float]:
     if value is None:
         return {f'{prefix}_{a}_m': math.nan for a in 'xyz'}
@@ -293,11 +307,7 @@ class ProtocolRunner:
                 in_a_row = 0 if record['settled'] else in_a_row + 1
                 limit = self.cfg.max_unsettled_in_a_row
                 if limit and in_a_row >= limit:
-                    raise RigNotFollowingError(
-                        f'{in_a_row} steps in a row did not settle (last: {step.label}, tension '
-                        f'{record.get(f"tension_{_bending(step)}_n", math.nan):.3f} N for '
-                        f'{step.tensions_n[_bending(step)]:.3f} N): is the servo node '
-                        'tracking the setpoints? (see its diagnostics)')
+                    raise RigNotFollowingError(_not_following(in_a_row, step, record))
             self.state = 'finished'
             self._report(len(self.steps), 'finished', message='done')
         except ExperimentAbortedError:
