@@ -76,6 +76,11 @@ class CrossProfiler:
         self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[:, None]
         self._reach = 0.6 * d                           # centre at most this far off [px]
 
+    @property
+    def along_half(self) -> float:
+        """Half the strip's extent along the tube [px]."""
+        return self._along
+
     # --- sampling -----------------------------------------------------------------------
     def sample(self, image: np.ndarray, cx: float, cy: float, dx: float, dy: float
                ) -> tuple[np.ndarray, int, int]:
@@ -165,7 +170,10 @@ class CrossProfiler:
         g = step[peaks].tolist()
         lo_w, hi_w = 0.7 * width, 1.4 * width
         polarity = self.polarity
-        reach, spread_w, spread_c = self._reach, 0.15 * width, 0.3 * self.diameter_px
+        # the width seen along the walk is known to a few percent: a pair 10 % wider is a
+        # tube with its shadow or a cable alongside, not the tube
+        spread_w = (0.15 if width_px is None else 0.08) * width
+        reach, spread_c = self._reach, 0.3 * self.diameter_px
         best, best_score = None, 0.0
         for i in range(count - 1):
             pi, gi = pos_px[i], g[i]

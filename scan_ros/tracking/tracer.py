@@ -94,13 +94,14 @@ class Tracer:
         norm = math.hypot(float(direction[0]), float(direction[1]))
         dx, dy = float(direction[0]) / norm, float(direction[1]) / norm
         pts, measured, widths, contrasts = [(px, py)], [True], [], []
-        colours = tube = None           # running inside / left / right colours (3, C)
+        colours = None                  # running inside / left / right colours (3, C)
         tube_contrast = 0.0
         turn, gap, length, last_good = 0.0, 0.0, 0.0, 0
         good_turn, good_dir = 0.0, (dx, dy)
         stop = 'gap'
-        # the tube's centre must stay this far inside the image (its half width and a pixel)
-        margin = 0.5 * dpx + 1.0
+        # the profile's centre must be inside the image; the profile itself may be cut by
+        # the border as long as the tube's edges are in (see CrossProfiler.sample)
+        margin = prof.along_half + 1.0
         while True:
             if length > p.max_length_px:
                 stop = 'too long'
@@ -115,15 +116,16 @@ class Tracer:
             hit = None
             if poly is None or cv2.pointPolygonTest(poly, (cx, cy), False) < 0:
                 v, k0, k1 = prof.sample(image, cx, cy, ex, ey)
-                usual = sorted(widths[-5:])[len(widths[-5:]) // 2] if widths else dpx
+                usual = sorted(widths[-5:])[2] if len(widths) >= 5 else None
                 hit = prof.locate(v, k0, k1, 0.0, usual)
-                if hit is not None and len(widths) >= 3:
+                if hit is not None and usual is not None:
                     # the tube keeps its width: a much narrower or wider profile is the end
                     # face cut by the strip, a partial occlusion or something else
                     if abs(hit.width_px - usual) > 0.15 * usual:
                         hit = None
-                if hit is not None and tube is not None:
-                    hit = self._same_tube(hit, tube, tube_contrast)
+                painted = False
+                if hit is not None and colours is not None:
+                    hit, painted = self._same_tube(hit, colours, tube_contrast, usual)
             if hit is not None:
                 offset = hit.offset_px
                 mx, my = cx - offset * ey, cy + offset * ex
@@ -146,11 +148,10 @@ class Tracer:
                 contrasts.append(hit.contrast)
                 if colours is None:
                     colours = hit.colours
-                else:
+                elif not painted:
                     # running colours (exponential mean over the last few profiles)
                     colours = colours + self.COLOUR_RATE * (hit.colours - colours)
-                tube = colours[0]
-                diff = colours[1:] - tube
+                diff = colours[1:] - colours[0]
                 tube_contrast = math.sqrt(float(np.einsum('ij,ij->i', diff, diff).max()))
                 measured.append(True)
                 last_good = len(pts)
@@ -179,17 +180,25 @@ class Tracer:
         return out
 
     @staticmethod
-    def _same_tube(hit, tube: np.ndarray, contrast: float):
-        """None if the profile's inside is not the tube's colour (something else crossing).
+    def _same_tube(hit, colours: np.ndarray, contrast: float, usual: float | None):
+        """(hit or None, painted): is the profile the tube seen so far?
 
         The tube's colour drifts slowly along it (shading, vignetting); something else in
         the strip (a cable across, a shadow, the ruler) differs by a good part of the
-        tube-to-background contrast.
+        tube-to-background contrast. A profile whose inside alone differs, between the
+        tube's own two edges at its exact width with the background on both sides as
+        before, is the tube with something painted on it (a marker dot): it is taken, but
+        its colour does not change the tube's.
         """
-        diff = hit.inside - tube
-        if float(np.dot(diff, diff)) > 0.25 * contrast * contrast:
-            return None
-        return hit
+        limit = 0.25 * contrast * contrast
+        diff = hit.colours - colours
+        d2 = np.einsum('ij,ij->i', diff, diff)
+        if d2[0] <= limit:
+            return hit, False
+        if usual is not None and abs(hit.width_px - usual) <= 0.05 * usual \
+                and d2[1] <= 0.25 * limit and d2[2] <= 0.25 * limit:
+            return hit, True
+        return None, False
 
     # --- the distal end -----------------------------------------------------------------
     def _find_end(self, image: np.ndarray, tr: Trace, d: np.ndarray, turn: float) -> None:
@@ -220,10 +229,13 @@ class Tracer:
         tube = tr.tube_colour
         left, right = tr.sides
         clear = int(np.ceil(0.75 * p.diameter_px / res))   # background for 0.75 D beyond
+        least_clear = int(np.ceil(0.25 * p.diameter_px / res))  # ... or this, at the border
         longest_other = int(np.ceil(1.5 * p.diameter_px / res))
+        plateau = int(np.ceil(2.0 / res))              # samples inside a blurred edge
         ends, steps = [], []
         for row, ok in zip(v, inside, strict=True):
-            end = self._end_on_line(row, ok, clear, longest_other, tube, left, right)
+            end = self._end_on_line(row, ok, clear, least_clear, longest_other, plateau, tube,
+                                    left, right)
             if isinstance(end, str):
                 tr.end_problem = end
                 return
@@ -244,14 +256,19 @@ class Tracer:
         tr.end_direction = _rot(d, float(ka[1]))
 
     @staticmethod
-    def _end_on_line(row: np.ndarray, ok: np.ndarray, clear: int,
-                     longest_other: int, tube: np.ndarray, left: np.ndarray,
+    def _end_on_line(row: np.ndarray, ok: np.ndarray, clear: int, least_clear: int,
+                     longest_other: int, plateau: int, tube: np.ndarray, left: np.ndarray,
                      right: np.ndarray) -> tuple[float, float] | str:
-        """(sub-sample index of the end, its contrast) on one axial line, or the problem."""
+        """(sub-sample index of the end, its contrast) on one axial line, or the problem.
+
+        Samples are tube (nearest the tube's colour), background (nearest one of the two
+        outside colours: a shadow beside the tube is background too) or other (a painted
+        dot, a highlight: part of the tube if it is short). The end is where ``clear``
+        samples of background follow (``least_clear`` when the image border comes first).
+        """
         d_tube = np.linalg.norm(row - tube, axis=1)
         d_bg = np.minimum(np.linalg.norm(row - left, axis=1), np.linalg.norm(row - right, axis=1))
         contrast = max(float(np.linalg.norm(tube - left)), float(np.linalg.norm(tube - right)))
-        # other: neither near the tube nor near the background (a dot, a highlight)
         is_bg = d_bg < np.minimum(d_tube, 0.5 * contrast)
         is_tube = (d_tube <= d_bg) & ~is_bg
         n = len(row)
@@ -259,18 +276,20 @@ class Tracer:
         # tube seen obliquely may cross an outer line before that point
         if not is_tube[0]:
             return 'the tube does not reach its last point'
-        j = 1
-        other = 0
-        while j < n:
+        j, other = 1, 0
+        while True:
+            if j >= n:
+                return 'tube runs on past the search window'
             if not ok[j]:
                 return 'tip at the image border'
             if is_bg[j]:
-                run = is_bg[j:j + clear]
-                if len(run) < clear:
-                    return 'tube runs on past the search window'
-                if not ok[j + clear - 1]:
-                    return 'tip at the image border'
-                if np.count_nonzero(run) < len(run) or np.any(is_tube[j:j + clear]):
+                seen = ok[j:j + clear]
+                visible = int(np.count_nonzero(seen))
+                if visible < clear and (visible < least_clear or j + visible >= n):
+                    return ('tip at the image border' if visible < least_clear
+                            else 'tube runs on past the search window')
+                run = slice(j, j + visible)
+                if np.count_nonzero(is_bg[run]) < visible or np.any(is_tube[run]):
                     return 'no clean end after the last tube point'
                 break
             if is_tube[j]:
@@ -280,13 +299,14 @@ class Tracer:
                 if other > longest_other:
                     return 'something other than the tube beyond its last point'
             j += 1
-        else:
-            return 'tube runs on past the search window'
-        # sub-sample crossing between the last object sample and the first background one
+        # sub-sample crossing between the last object sample and the first background one,
+        # at half way between the background and the object's own colour (the tube's, or
+        # inside a dot the colour a little before its blurred edge)
         a = j - 1
-        obj = tube if is_tube[a] else row[a]
+        obj = tube if is_tube[a] else row[max(a - min(other - 1, plateau), 0)]
         fa = float(np.linalg.norm(row[a] - obj) - d_bg[a])
         fb = float(np.linalg.norm(row[j] - obj) - d_bg[j])
         frac = 0.5 if fb <= fa else min(max(-fa / (fb - fa), 0.0), 1.0)
-        step = float(np.linalg.norm(obj - row[min(j + 1, n - 1)])) / math.sqrt(len(tube))
+        beyond = row[j + 1:j + visible].mean(axis=0) if visible > 1 else row[j]
+        step = float(np.linalg.norm(obj - beyond)) / math.sqrt(len(tube))
         return a + frac, step

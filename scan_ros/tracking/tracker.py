@@ -324,7 +324,7 @@ class BackboneTracker:
         cfg = self.cfg
         trace = self.tracer.trace(image, self.base_px, self.direction_px)
         if trace.stop == 'left image':
-            return self._lost('manipulator runs out of the image', trace)
+            return self._lost('manipulator runs over the image border', trace)
         if len(trace.points_px) < 2:
             return self._lost('manipulator not found at the base point', trace)
         pts = self.cal.pixels_to_plane(trace.points_px)

@@ -57,10 +57,15 @@ class RenderStyle:
 
 @dataclass
 class Occluder:
-    """Something in front of the manipulator: a polygon in the plane (x, z) [m]."""
+    """Something in front of the manipulator: a polygon in the plane (x, z) [m].
+
+    ``behind`` puts it on the table behind the manipulator instead (a cast shadow, a
+    ruler or a cable lying under it): drawn first, the manipulator covers it.
+    """
 
     polygon_xz: np.ndarray
     bgr: tuple = (200, 204, 206)
+    behind: bool = False
 
 
 def frames_of(shape: Any) -> np.ndarray:
@@ -234,6 +239,9 @@ class ManipulatorRenderer:
             marker = (c, rad)
             boxes.append(np.array([c - rad, c + rad]))
         canvas = _Canvas(self._background.copy(), boxes, k)
+        for occ, px in zip(occluders, occ_px, strict=True):
+            if occ.behind:
+                canvas.poly(px, occ.bgr)
         canvas.poly(block, st.base_bgr)
         canvas.poly(outline, st.tube_bgr)
         stripe = np.concatenate([pts + 0.45 * r * nrm, (pts + 0.1 * r * nrm)[::-1]])
@@ -242,7 +250,8 @@ class ManipulatorRenderer:
         if marker is not None:
             canvas.circle(marker[0], marker[1], MARKER_BGR[st.marker])
         for occ, px in zip(occluders, occ_px, strict=True):
-            canvas.poly(px, occ.bgr)
+            if not occ.behind:
+                canvas.poly(px, occ.bgr)
         return canvas.done()
 
     def _draw_joints(self, canvas: _Canvas, frames: np.ndarray, r: float, ppm: float) -> None:
