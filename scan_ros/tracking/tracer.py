@@ -89,7 +89,6 @@ class Tracer:
         h, w = image.shape[:2]
         poly = p.exclusion_px
         step_px = p.step_px
-        dpx = p.diameter_px
         px, py = float(start_px[0]), float(start_px[1])
         norm = math.hypot(float(direction[0]), float(direction[1]))
         dx, dy = float(direction[0]) / norm, float(direction[1]) / norm
