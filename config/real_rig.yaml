@@ -46,7 +46,7 @@
     # until then the node captures but reports "no calibration" and publishes no tip
     calibration_file: ''
     marker_color: none          # set to the bead's colour if the tip carries one
-    foreground: dark            # the nitinol tube on a light background
+    foreground: auto            # darker, brighter or another hue; dark: only a darker tube
     manipulator_length_m: 0.038
     base_z_m: 0.005
     publish_debug_image: false
