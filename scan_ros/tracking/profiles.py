@@ -204,7 +204,12 @@ class CrossProfiler:
             return None
         i, j, wij, contrast = best
         pa, pb = peaks[i], peaks[j]
-        # colours: the middle of the tube, and one box beyond each edge
-        pick = [(pa + pb) // 2, max(pa - h - 1, 0), min(pb + h + 1, n - 1)]
-        colours = v[pick] * (1.0 / self.LINES)
+        # colours: the tube between its edge zones (a highlight along it is averaged in, not
+        # hit or missed), and one box beyond each edge
+        a0, a1 = pa + h, pb - h + 1
+        if a1 <= a0:
+            a0, a1 = (pa + pb) // 2, (pa + pb) // 2 + 1
+        b0, c1 = max(pa - 2 * h, 0), min(pb + 2 * h + 1, n)
+        colours = np.stack([v[a0:a1].mean(axis=0), v[b0:max(pa - h, b0 + 1)].mean(axis=0),
+                            v[min(pb + h + 1, c1 - 1):c1].mean(axis=0)]) * (1.0 / self.LINES)
         return ProfileHit(0.5 * (pos_px[i] + pos_px[j]), wij, contrast, colours)
