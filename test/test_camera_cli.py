@@ -119,9 +119,11 @@ def test_console_script_has_no_traceback(tmp_path):
     (['--distance-m', '0'], '--distance-m must be > 0'),
     (['--scale-px', '10,10,10,10', '--scale-distance-m', '0.01'], 'apart'),
     (['--scale-px', '10,10,100,10', '--scale-distance-m', '0'], '> 0'),
-    (['--distance-m', '0.03', '--axis-px', '-5,100'], '--axis-px -5,100 is outside'),
-    (['--distance-m', '0.03', '--axis-px=-5,100'], '--axis-px -5,100 is outside'),
+    (['--distance-m', '0.03', '--origin-px', '-5,100'], '--origin-px -5,100 is outside'),
+    (['--distance-m', '0.03', '--origin-px=-5,100'], '--origin-px -5,100 is outside'),
     (['--distance-m', '0.03', '--origin-px', '320,480'], 'outside the 640x480 image'),
+    (['--distance-m', '0.03', '--axis-px', '-700,100'], 'more than an image size outside'),
+    (['--distance-m', '0.03', '--axis-px', '320,1e9'], 'more than an image size outside'),
     (['--distance-m', '0.03', '--origin-px', 'nan,3'], '--origin-px must be 2'),
     (['--distance-m', '0.03', '--width', '0'], '--width'),
 ])
@@ -147,6 +149,31 @@ def test_checkerboard_bad_square_is_one_line(tmp_path, capsys):
                                        '--axis-px', '320,100', '-o', str(tmp_path / 'c.yaml')],
                               2)
         assert '--square-m' in err
+
+
+def test_axis_point_beyond_the_border_is_a_direction(tmp_path, capsys):
+    """A straight tip out of view may still give the axis: the same calibration as a point
+    on the axis inside the image, written either way (a negative coordinate is a value)."""
+    cam = bench_camera(640, 480, centre_m=(0.0, 0.030))
+    img = ManipulatorRenderer(cam, RenderStyle()).render(model_shapes()[0][1])
+    cv2.imwrite(str(tmp_path / 'straight.png'), img)
+    o, inside, beyond = cam.project(np.array([[0.0, 0.0, 0.005], [0.0, 0.0, 0.035],
+                                              [0.0, 0.0, 0.090]]))
+    assert beyond[1] < 0                       # above the image's top edge
+    cals = []
+    for axis, metres, form in ((inside, 0.030, 'split'), (beyond, 0.085, 'split'),
+                               (beyond, 0.085, 'equals')):
+        value = f'{axis[0]:.3f},{axis[1]:.3f}'
+        args = ['--axis-px', value] if form == 'split' else [f'--axis-px={value}']
+        out = tmp_path / f'{len(cals)}.yaml'
+        assert main(['two-point', '--image', str(tmp_path / 'straight.png'), '--origin-px',
+                     f'{o[0]:.3f},{o[1]:.3f}', *args, '--distance-m', str(metres),
+                     '-o', str(out)]) == 0, capsys.readouterr().err
+        cals.append(PlaneCalibration.load(out))
+    probe = cam.project(np.array([[0.01, 0.0, 0.03]]))
+    first = cals[0].pixels_to_plane(probe)[0]
+    for cal in cals[1:]:
+        assert cal.pixels_to_plane(probe)[0] == pytest.approx(first, abs=2e-5)
 
 
 def test_negative_coordinates_parse_as_values():

@@ -11,8 +11,9 @@ manipulator's axis further up; +x is on the image side ``--x-side`` of that axis
 Checkerboard: the first image shows the board in the bending plane; with three or more
 images (the board tilted differently) the lens is calibrated too. Every error is one line
 on stderr and a non-zero exit status (2 bad input, 3 calibration or camera failure):
-numbers must be finite and plausible for a bench (distances up to 5 m), image points inside
-the image (``--axis-px -5,100`` is read as a value, and refused as outside the image).
+numbers must be finite and plausible for a bench (distances up to 5 m), the base point in
+the image and the other points at most an image size beyond its border (a negative
+coordinate is read as a value: ``--axis-px -5,100`` works as ``--axis-px=-5,100``).
 
 The two-point method is a similarity: it assumes the camera looks square at the bending
 plane through a lens without distortion. A camera tilted by a few degrees already moves
@@ -163,14 +164,21 @@ def shift_origin(cal: PlaneCalibration, z_m: float) -> PlaneCalibration:
 
 
 def check_points(args: argparse.Namespace, width: int, height: int) -> None:
-    """Image points must lie in the image, and each pair far enough apart to give a scale."""
-    points = [('--origin-px', args.origin_px), ('--axis-px', args.axis_px)]
+    """The base point must be in the image; the axis and scale points may lie beyond its
+    border (a straight tip out of view, extrapolated) but by at most one image size;
+    each pair of points must be far enough apart to give a direction or a scale."""
+    points = [('--axis-px', args.axis_px)]
     scale = getattr(args, 'scale_px', None)
     if scale is not None:
         points += [('--scale-px', scale[:2]), ('--scale-px', scale[2:])]
+    u, v = args.origin_px
+    if not (0.0 <= u <= width - 1 and 0.0 <= v <= height - 1):
+        raise UsageError(f'--origin-px {u:g},{v:g} is outside the {width}x{height} image (the '
+                         'base point must be in view)')
     for name, (u, v) in points:
-        if not (0.0 <= u <= width - 1 and 0.0 <= v <= height - 1):
-            raise UsageError(f'{name} {u:g},{v:g} is outside the {width}x{height} image')
+        if not (-width <= u <= 2 * width - 1 and -height <= v <= 2 * height - 1):
+            raise UsageError(f'{name} {u:g},{v:g} is more than an image size outside the '
+                             f'{width}x{height} image')
     pairs = [('--origin-px and --axis-px', args.origin_px, args.axis_px)]
     if scale is not None:
         pairs.append(('the two --scale-px points', scale[:2], scale[2:]))
