@@ -38,9 +38,11 @@ class ProfileHit:
 
     offset_px: float            # tube centre from the profile's centre, along its normal
     width_px: float
-    contrast: float             # the weaker of the two edge steps [grey levels]
-    colours: np.ndarray         # (3, C): inside, just outside the left edge (negative
-    #                             offsets) and just outside the right edge
+    contrast: float             # geometric mean of the two edge steps [grey levels]
+    colours: np.ndarray         # (3 + k, C): inside, just outside the left edge (negative
+    #                             offsets), just outside the right edge, then the tube at the
+    #                             k shares ``across`` of its width from its centre
+    edges: int = 2              # 1: only one edge was seen (the other merged into something)
 
     @property
     def inside(self) -> np.ndarray:
@@ -50,14 +52,17 @@ class ProfileHit:
 class CrossProfiler:
     """Samples cross profiles and finds the tube in them; no per-frame state."""
 
-    LINES = 5                      # parallel lines per profile, averaged
+    LINES = 7                      # parallel lines per profile, averaged
+    WEAK_EDGE = 0.35               # the weaker edge may have this share of min_contrast
+    MAX_PEAKS = 12                 # strongest edge candidates considered per profile
 
     def __init__(self, diameter_px: float, step_px: float, min_contrast: float,
-                 polarity: str = 'auto') -> None:
+                 polarity: str = 'auto', across: tuple[float, ...] = (0.0,)) -> None:
         if polarity not in POLARITIES:
             raise ValueError(f'polarity must be one of {", ".join(POLARITIES)}')
         d = float(diameter_px)
         self.diameter_px = d
+        self.across = np.asarray(across, np.float64)
         self.min_contrast = float(min_contrast)
         self.polarity = polarity
         self.half = 1.6 * d + 4.0                       # half length of a profile [px]
@@ -67,14 +72,15 @@ class CrossProfiler:
         self.n = n
         self.ds = float(s[1] - s[0])
         self.s = s
-        a = 0.3 * min(step_px, d)
+        # along the tube the strip spans about one joint pitch (0.6 diameters), so that an
+        # open notched tube averages to one silhouette
+        a = 0.3 * d
         o = np.linspace(-a, a, self.LINES).astype(np.float32)
         self._along = float(a)                          # half the strip's length along
         self._line_gap = float(o[1] - o[0]) if self.LINES > 1 else 0.0
         # box half-width of the step detector, in samples
-        self.h = h = int(max(1, round(0.12 * d / self.ds)))
+        self.h = h = int(max(1, round(0.15 * d / self.ds)))
         self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[:, None]
-        self._reach = 0.6 * d                           # centre at most this far off [px]
 
     @property
     def along_half(self) -> float:
@@ -133,10 +139,17 @@ class CrossProfiler:
         return 1.0 / (self.h * self.LINES * math.sqrt(channels))
 
     def locate(self, v: np.ndarray, k0: int = 0, k1: int | None = None,
-               predicted_px: float = 0.0, width_px: float | None = None) -> ProfileHit | None:
+               predicted_px: float = 0.0, width_px: float | None = None,
+               reach: float = 0.3, colours: np.ndarray | None = None) -> ProfileHit | None:
         """The tube in profile ``v`` (line sums from :meth:`sample`) near ``predicted_px``.
 
-        ``width_px`` is the width expected (the tube's recent width; default its diameter).
+        ``width_px`` is the width expected (the tube's recent width; default its diameter);
+        ``reach`` how far from the prediction its centre may be [diameters]. With the
+        tube's running ``colours`` (inside, left, right, ...: see :class:`ProfileHit`) and
+        its width, one edge may do when the other one is lost against something of the
+        tube's colour (a white ruler behind a white tube, its own shadow touching it): the
+        edge must be where the tube's edge is expected, step between the same colours as
+        before, with the tube's colour inside.
         None when no pair of edges about that far apart with ``min_contrast`` is there.
         """
         n, h = self.n, self.h
@@ -146,13 +159,19 @@ class CrossProfiler:
         if hi - lo < 2:
             return None
         scale = self.step_scale(v.shape[1])
-        floor2 = (0.5 * self.min_contrast / scale) ** 2
+        weak = self.WEAK_EDGE * self.min_contrast
+        floor2 = (weak / scale) ** 2
         d = size2[lo - 1:hi + 1]
         mid = d[1:-1]
         peak = mid >= d[:-2]
         peak &= mid > d[2:]
         peak &= mid >= floor2
-        peaks = (lo + np.flatnonzero(peak)).tolist()
+        found = lo + np.flatnonzero(peak)
+        if colours is not None and len(found) == 1:
+            found = np.array([found[0], found[0]])   # one edge: see _one_edge
+        if len(found) > self.MAX_PEAKS:
+            found = np.sort(found[np.argsort(size2[found])[-self.MAX_PEAKS:]])
+        peaks = found.tolist()
         count = len(peaks)
         if count < 2:
             return None
@@ -172,8 +191,8 @@ class CrossProfiler:
         polarity = self.polarity
         # the width seen along the walk is known to a few percent: a pair 10 % wider is a
         # tube with its shadow or a cable alongside, not the tube
-        spread_w = (0.15 if width_px is None else 0.08) * width
-        reach, spread_c = self._reach, 0.3 * self.diameter_px
+        spread_w = (0.12 if width_px is None else 0.08) * width
+        reach, spread_c = reach * self.diameter_px, 0.15 * self.diameter_px
         best, best_score = None, 0.0
         for i in range(count - 1):
             pi, gi = pos_px[i], g[i]
@@ -184,23 +203,38 @@ class CrossProfiler:
                 if wij > hi_w:
                     break
                 gj = g[j]
-                if polarity == 'dark' and not (sum(gi) < 0 < sum(gj)):
-                    continue
-                if polarity == 'bright' and not (sum(gi) > 0 > sum(gj)):
-                    continue
+                # polarity on average over both sides, and only preferred: the background
+                # behind a tube changes along it (a white ruler behind part of a white tube)
+                wrong_way = False
+                if polarity != 'auto':
+                    rise = sum(gi) - sum(gj)          # (inside - left) + (inside - right)
+                    wrong_way = (rise >= 0) if polarity == 'dark' else (rise <= 0)
                 # the inside differs from both outsides the same way (shading and a shadow
-                # on one side change how much, not which way)
-                if sum(x * y for x, y in zip(gi, gj, strict=True)) >= 0.0:
-                    continue
+                # on one side change how much, not which way); else it lies between them in
+                # colour: a tube in front of an edge (a ruler's, a shadow's) looks like that,
+                # and so does a step between two backgrounds: taken only if nothing better
+                between = sum(x * y for x, y in zip(gi, gj, strict=True)) >= 0.0
                 off = 0.5 * (pi + pos_px[j]) - predicted_px
                 if abs(off) > reach:
                     continue
-                contrast = min(sizes[i], sizes[j])
-                score = contrast * math.exp(-((wij - width) / spread_w) ** 2
+                lo_c = min(sizes[i], sizes[j])
+                if lo_c < weak:
+                    continue
+                contrast = math.sqrt(sizes[i] * sizes[j])
+                # where and how wide decide; contrast only a little (a highlight along the
+                # tube or a cable behind it has stronger edges than the tube's own)
+                score = math.sqrt(contrast) * math.exp(-((wij - width) / spread_w) ** 2
                                             - (off / spread_c) ** 2)
+                if between:
+                    score *= 0.3
+                if wrong_way:
+                    score *= 0.3
                 if score > best_score:
                     best, best_score = (i, j, wij, contrast), score
         if best is None or best[3] < self.min_contrast:
+            if colours is not None and width_px is not None:
+                return self._one_edge(v, step, peaks, pos_px, predicted_px, width, reach,
+                                      spread_c, colours)
             return None
         i, j, wij, contrast = best
         pa, pb = peaks[i], peaks[j]
@@ -210,6 +244,48 @@ class CrossProfiler:
         if a1 <= a0:
             a0, a1 = (pa + pb) // 2, (pa + pb) // 2 + 1
         b0, c1 = max(pa - 2 * h, 0), min(pb + 2 * h + 1, n)
-        colours = np.stack([v[a0:a1].mean(axis=0), v[b0:max(pa - h, b0 + 1)].mean(axis=0),
-                            v[min(pb + h + 1, c1 - 1):c1].mean(axis=0)]) * (1.0 / self.LINES)
-        return ProfileHit(0.5 * (pos_px[i] + pos_px[j]), wij, contrast, colours)
+        centre = 0.5 * (pos_px[i] + pos_px[j])
+        # and the tube's own colours across it (its shading and highlights) at fixed shares
+        # of its width: what each axial line should see on the tube at its end
+        across = np.clip(np.rint((centre + half + self.across * wij) / ds), 0, n - 1)
+        colours = np.vstack([v[a0:a1].mean(axis=0), v[b0:max(pa - h, b0 + 1)].mean(axis=0),
+                             v[min(pb + h + 1, c1 - 1):c1].mean(axis=0),
+                             v[across.astype(int)]]) * (1.0 / self.LINES)
+        return ProfileHit(centre, wij, contrast, colours)
+
+    def _one_edge(self, v: np.ndarray, step: np.ndarray, peaks: list, pos_px: list,
+                  predicted_px: float, width: float, reach: float, spread_c: float,
+                  colours: np.ndarray) -> ProfileHit | None:
+        """The tube from a single edge of the expected kind, or None (see :meth:`locate`)."""
+        n, h, ds, half = self.n, self.h, self.ds, self.half
+        inside, sides = colours[0], (colours[1], colours[2])
+        unit = 1.0 / (h * self.LINES)                 # box sums -> colour steps
+        best, best_score = None, 0.0
+        for idx, k in enumerate(dict.fromkeys(peaks)):
+            g = step[k] * unit
+            gn = float(np.linalg.norm(g))
+            for side, sign in ((0, 0.5), (1, -0.5)):   # left edge: centre to its right
+                expect = inside - sides[0] if side == 0 else sides[1] - inside
+                en = float(np.linalg.norm(expect))
+                if en < self.min_contrast * math.sqrt(len(expect)):
+                    continue
+                if not 0.6 * en <= gn <= 1.6 * en or float(np.dot(g, expect)) < 0.85 * gn * en:
+                    continue
+                centre = pos_px[idx] + sign * width
+                off = centre - predicted_px
+                if abs(off) > reach:
+                    continue
+                c = int(np.clip(round((centre + half) / ds), 0, n - 1))
+                if float(np.linalg.norm(v[c] / self.LINES - inside)) > 0.4 * en:
+                    continue
+                score = math.exp(-(off / spread_c) ** 2) * math.sqrt(gn)
+                if score > best_score:
+                    best, best_score = (centre, side, gn), score
+        if best is None:
+            return None
+        centre, side, gn = best
+        across = np.clip(np.rint((centre + half + self.across * width) / ds), 0, n - 1)
+        out = np.vstack([v[int(np.clip(round((centre + half) / ds), 0, n - 1))][None],
+                         v[across.astype(int)]]) * (1.0 / self.LINES)
+        hit_colours = np.vstack([out[:1], colours[1:3], out[1:]])
+        return ProfileHit(centre, width, gn / math.sqrt(len(inside)), hit_colours, edges=1)

@@ -55,14 +55,17 @@ class Trace:
     measured: np.ndarray                  # (k,) True where the tube was seen (False: bridged)
     end_px: np.ndarray | None = None      # the distal end face's centre, when found square
     end_direction: np.ndarray | None = None  # unit axis direction at the end
-    end_lines_px: np.ndarray | None = None   # (3, 2) end-face crossings of three axial lines
+    end_lines_px: np.ndarray | None = None   # (k, 2) end-face crossings of k axial lines
+    end_offsets_px: np.ndarray | None = None  # (k,) those lines' offsets from the axis
     stop: str = ''                        # why the walk stopped
     end_problem: str = ''                 # why no end was found
     widths_px: list[float] = field(default_factory=list)
     contrasts: list[float] = field(default_factory=list)   # weaker edge step per profile
     tube_colour: np.ndarray | None = None  # median inside colour
-    sides: tuple[np.ndarray, np.ndarray] | None = None     # median outside colours
+    sides: tuple[np.ndarray, np.ndarray] | None = None     # running outside colours
+    tube_across: np.ndarray | None = None  # (k, C) the tube's colour under each end line
     end_contrast: float = 0.0             # tube to background step at the end face
+    single_edge: int = 0                  # profiles placed by one edge and the width
 
 
 def _rot(v: np.ndarray, a: float) -> np.ndarray:
@@ -74,12 +77,13 @@ class Tracer:
     """Walks the tube in an image. Reusable across frames (holds no per-frame state)."""
 
     MAX_TURN_CHANGE = 0.35                               # rad per step: sharper is not the tube
+    END_LINES = (-0.4, -0.2, 0.0, 0.2, 0.4)              # axial lines at the end [diameters]
     COLOUR_RATE = 0.3                                    # weight of a new profile's colours
 
     def __init__(self, params: TraceParams) -> None:
         self.p = params
         self.profiler = CrossProfiler(params.diameter_px, params.step_px, params.min_contrast,
-                                      params.polarity)
+                                      params.polarity, self.END_LINES)
 
     # --- the walk -----------------------------------------------------------------------
     def trace(self, image: np.ndarray, start_px: np.ndarray, direction: np.ndarray) -> Trace:
@@ -89,11 +93,13 @@ class Tracer:
         h, w = image.shape[:2]
         poly = p.exclusion_px
         step_px = p.step_px
+        dpx = p.diameter_px
         px, py = float(start_px[0]), float(start_px[1])
         norm = math.hypot(float(direction[0]), float(direction[1]))
         dx, dy = float(direction[0]) / norm, float(direction[1]) / norm
         pts, measured, widths, contrasts = [(px, py)], [True], [], []
         colours = None                  # running inside / left / right colours (3, C)
+        single = 0                      # profiles placed by one edge
         tube_contrast = 0.0
         turn, gap, length, last_good = 0.0, 0.0, 0.0, 0
         good_turn, good_dir = 0.0, (dx, dy)
@@ -115,9 +121,12 @@ class Tracer:
             hit = None
             if poly is None or cv2.pointPolygonTest(poly, (cx, cy), False) < 0:
                 v, k0, k1 = prof.sample(image, cx, cy, ex, ey)
-                usual = sorted(widths[-5:])[2] if len(widths) >= 5 else None
-                hit = prof.locate(v, k0, k1, 0.0, usual)
-                if hit is not None and usual is not None:
+                usual = sorted(widths[-5:])[(min(len(widths), 5) - 1) // 2] if widths else None
+                # walking, the prediction is good to a fraction of a diameter; behind a
+                # hidden stretch it may be off by more
+                hit = prof.locate(v, k0, k1, 0.0, usual, 0.3 + 0.15 * gap / dpx,
+                                  colours if len(widths) >= 3 else None)
+                if hit is not None and len(widths) >= 3:
                     # the tube keeps its width: a much narrower or wider profile is the end
                     # face cut by the strip, a partial occlusion or something else
                     if abs(hit.width_px - usual) > 0.15 * usual:
@@ -143,14 +152,17 @@ class Tracer:
                 cx, cy = mx, my
                 turn = 0.5 * turn + 0.5 * measured_turn
                 dx, dy, gap = nx, ny, 0.0
-                widths.append(hit.width_px)
+                if hit.edges == 2:
+                    widths.append(hit.width_px)
+                else:
+                    single += 1
                 contrasts.append(hit.contrast)
                 if colours is None:
                     colours = hit.colours
                 elif not painted:
                     # running colours (exponential mean over the last few profiles)
                     colours = colours + self.COLOUR_RATE * (hit.colours - colours)
-                diff = colours[1:] - colours[0]
+                diff = colours[1:3] - colours[0]
                 tube_contrast = math.sqrt(float(np.einsum('ij,ij->i', diff, diff).max()))
                 measured.append(True)
                 last_good = len(pts)
@@ -167,9 +179,11 @@ class Tracer:
             pts.append((px, py))
         pts_a = np.array(pts[:last_good + 1])
         meas_a = np.array(measured[:last_good + 1])
-        out = Trace(pts_a, meas_a, stop=stop, widths_px=widths, contrasts=contrasts)
+        out = Trace(pts_a, meas_a, stop=stop, widths_px=widths, contrasts=contrasts,
+                    single_edge=single)
         if colours is not None:
             out.tube_colour, out.sides = colours[0], (colours[1], colours[2])
+            out.tube_across = colours[3:]
         if stop == 'gap' and colours is not None:
             self._find_end(image, out, np.array(good_dir), good_turn)
         elif stop != 'gap':
@@ -205,7 +219,9 @@ class Tracer:
         start = tr.points_px[-1]
         kappa = turn / p.step_px
         res = 0.5 if p.diameter_px < 24 else p.diameter_px / 48.0     # sample spacing [px]
-        t = np.arange(-0.5 * p.step_px, p.step_px + 1.5 * p.diameter_px, res)
+        # from behind the last tube point (its strip reaches half its length past the end)
+        behind = 0.5 * p.step_px + self.profiler.along_half
+        t = np.arange(-behind, p.step_px + 1.5 * p.diameter_px, res)
         if abs(kappa) > 1e-9:
             along, side = np.sin(kappa * t) / kappa, (1 - np.cos(kappa * t)) / kappa
         else:
@@ -216,7 +232,7 @@ class Tracer:
         # local normal turns with the arc
         nx = n[0] * np.cos(kappa * t) - d[0] * np.sin(kappa * t)
         ny = n[1] * np.cos(kappa * t) - d[1] * np.sin(kappa * t)
-        offs = np.array([-0.3, 0.0, 0.3]) * p.diameter_px
+        offs = np.asarray(self.END_LINES) * p.diameter_px
         xs = (cx[None, :] + offs[:, None] * nx[None, :]).astype(np.float32)
         ys = (cy[None, :] + offs[:, None] * ny[None, :]).astype(np.float32)
         hgt, wid = image.shape[:2]
@@ -225,16 +241,16 @@ class Tracer:
         v = v.astype(np.float32)
         if v.ndim == 2:
             v = v[:, :, None]
-        tube = tr.tube_colour
         left, right = tr.sides
         clear = int(np.ceil(0.75 * p.diameter_px / res))   # background for 0.75 D beyond
         least_clear = int(np.ceil(0.25 * p.diameter_px / res))  # ... or this, at the border
         longest_other = int(np.ceil(1.5 * p.diameter_px / res))
         plateau = int(np.ceil(2.0 / res))              # samples inside a blurred edge
+        first = int(np.ceil((behind + p.step_px) / res))   # the tube must show up by then
         ends, steps = [], []
-        for row, ok in zip(v, inside, strict=True):
-            end = self._end_on_line(row, ok, clear, least_clear, longest_other, plateau, tube,
-                                    left, right)
+        for row, ok, tube in zip(v, inside, tr.tube_across, strict=True):
+            end = self._end_on_line(row, ok, first, clear, least_clear, longest_other, plateau,
+                                    tube, left, right)
             if isinstance(end, str):
                 tr.end_problem = end
                 return
@@ -249,21 +265,24 @@ class Tracer:
         side = np.where(np.abs(ka) > 1e-9, (1 - np.cos(ka)) / safe * ends, 0.0)
         centres = start[None, :] + along[:, None] * d[None, :] + side[:, None] * n[None, :]
         normals = (np.cos(ka)[:, None] * n[None, :] - np.sin(ka)[:, None] * d[None, :])
-        # where each line crosses the end face; square in the plane is checked by the caller
+        # where each line crosses the end face; the caller fits the face to them in the plane
+        mid = len(offs) // 2
         tr.end_lines_px = centres + offs[:, None] * normals
-        tr.end_px = centres[1]
-        tr.end_direction = _rot(d, float(ka[1]))
+        tr.end_offsets_px = offs
+        tr.end_px = centres[mid]
+        tr.end_direction = _rot(d, float(ka[mid]))
 
     @staticmethod
-    def _end_on_line(row: np.ndarray, ok: np.ndarray, clear: int, least_clear: int,
-                     longest_other: int, plateau: int, tube: np.ndarray, left: np.ndarray,
-                     right: np.ndarray) -> tuple[float, float] | str:
+    def _end_on_line(row: np.ndarray, ok: np.ndarray, first: int, clear: int,
+                     least_clear: int, longest_other: int, plateau: int, tube: np.ndarray,
+                     left: np.ndarray, right: np.ndarray) -> tuple[float, float] | str:
         """(sub-sample index of the end, its contrast) on one axial line, or the problem.
 
         Samples are tube (nearest the tube's colour), background (nearest one of the two
         outside colours: a shadow beside the tube is background too) or other (a painted
-        dot, a highlight: part of the tube if it is short). The end is where ``clear``
-        samples of background follow (``least_clear`` when the image border comes first).
+        dot, a highlight). The end is where ``clear`` samples of background follow
+        (``least_clear`` when the image border comes first); shorter runs of background or
+        other (a see-through notch, a dot) between tube samples are part of the tube.
         """
         d_tube = np.linalg.norm(row - tube, axis=1)
         d_bg = np.minimum(np.linalg.norm(row - left, axis=1), np.linalg.norm(row - right, axis=1))
@@ -271,32 +290,33 @@ class Tracer:
         is_bg = d_bg < np.minimum(d_tube, 0.5 * contrast)
         is_tube = (d_tube <= d_bg) & ~is_bg
         n = len(row)
-        # the search starts half a step behind the last tube point: the end face of a
-        # tube seen obliquely may cross an outer line before that point
-        if not is_tube[0]:
+        # the search starts half a step behind the last tube point (the end face of a tube
+        # seen obliquely may cross an outer line before it; a notch may show background)
+        seen = np.flatnonzero(is_tube[:first])
+        if len(seen) == 0:
             return 'the tube does not reach its last point'
-        j, other = 1, 0
+        j, other, visible = int(seen[0]) + 1, 0, 0
         while True:
             if j >= n:
                 return 'tube runs on past the search window'
             if not ok[j]:
                 return 'tip at the image border'
             if is_bg[j]:
-                seen = ok[j:j + clear]
-                visible = int(np.count_nonzero(seen))
-                if visible < clear and (visible < least_clear or j + visible >= n):
-                    return ('tip at the image border' if visible < least_clear
-                            else 'tube runs on past the search window')
+                visible = int(np.count_nonzero(ok[j:j + clear]))
+                if visible < clear and visible < least_clear:
+                    return 'tip at the image border'
+                if visible < clear and j + visible >= n:
+                    return 'tube runs on past the search window'
                 run = slice(j, j + visible)
-                if np.count_nonzero(is_bg[run]) < visible or np.any(is_tube[run]):
-                    return 'no clean end after the last tube point'
-                break
+                if np.count_nonzero(is_bg[run]) == visible and not np.any(is_tube[run]):
+                    break
             if is_tube[j]:
                 other = 0
             else:
                 other += 1
                 if other > longest_other:
-                    return 'something other than the tube beyond its last point'
+                    return ('no clean end after the last tube point' if is_bg[j] else
+                            'something other than the tube beyond its last point')
             j += 1
         # sub-sample crossing between the last object sample and the first background one,
         # at half way between the background and the object's own colour (the tube's, or

@@ -61,8 +61,9 @@ class TrackerConfig:
     foreground: str = setting('auto', 'the manipulator is darker (dark) or brighter (bright) '
                               'than the background, or either, or differs only in colour '
                               '(auto)', choices=POLARITIES)
-    min_contrast: float = setting(20.0, 'least contrast of each tube edge against the '
-                                  'background [grey levels]', low=1.0, high=255.0)
+    min_contrast: float = setting(8.0, 'least contrast of the tube\'s edges against the '
+                                  'background, geometric mean of the two (the weaker may '
+                                  'have a third of it) [grey levels]', low=1.0, high=255.0)
     marker_color: str = setting('none', 'colour of the tip marker; none = track the tube end',
                                 choices=MARKER_COLORS)
     marker_diameter_m: float = setting(0.0035, 'diameter of the tip marker [m]',
@@ -337,14 +338,13 @@ class BackboneTracker:
         if trace.end_px is None:
             return self._lost(f'tip end not found: {trace.end_problem or trace.stop}', trace)
         factors['end_contrast'] = self._contrast_factor(trace.end_contrast)
-        skew = self._end_skew(trace)
-        allowed = max(0.2 * cfg.manipulator_diameter_m, 1.5 / self.px_per_m)
-        factors['end_square'] = 1.0 - skew / allowed
-        if skew > allowed:
-            return self._lost(f'tube end is not square ({1000 * skew:.2f} mm skew): tip hidden '
-                              'or cut by an edge', trace, factors)
-        tip = self.cal.pixels_to_plane(trace.end_px[None])[0]
-        path = np.vstack([pts, tip])
+        tip, axis, problem = self._end_face(trace, factors)
+        if problem:
+            return self._lost(problem, trace, factors)
+        # walk points past the end face (the last strips overlap the end) are not backbone
+        before = (pts - tip) @ axis < -0.25 * cfg.step_m
+        before[0] = True
+        path = np.vstack([pts[before], tip])
         length = _polyline_length(path)
         problem = self._length_problem(length, factors, 'traced length')
         if problem:
@@ -381,13 +381,44 @@ class BackboneTracker:
                     f'{1000 * tol:.2f} mm')
         return ''
 
-    def _end_skew(self, trace: Trace) -> float:
-        """How far the three end crossings are from a face square to the axis [m]."""
+    def _end_face(self, trace: Trace, factors: dict) -> tuple[np.ndarray, np.ndarray, str]:
+        """The end face's centre (plane x, z) from where the axial lines cross the outline.
+
+        A flat end face square to the axis, seen a little from the side (the camera is not
+        straight above every point of the plane), outlines as half an ellipse: on the line
+        at ``y`` from the axis the outline lies ``c + b sqrt(1 - (y/R)^2)`` along the axis,
+        ``c`` the face's centre and ``b`` how far its rim shows past it (R sin of the
+        viewing angle: tenths of a millimetre at the image's edge). Fitted with a skew term
+        ``k y``: a face not square to the axis (an occluder's edge cutting the tube) shows
+        as skew, anything else as a poor fit; both are lost.
+        """
+        cfg = self.cfg
         ends = self.cal.pixels_to_plane(trace.end_lines_px)
+        mid = len(ends) // 2
         back = self.cal.pixels_to_plane((trace.end_px - 2.0 * trace.end_direction)[None])[0]
-        axis = ends[1] - back
+        axis = ends[mid] - back
         axis /= max(np.linalg.norm(axis), 1e-12)
-        return float(np.ptp((ends - ends[1]) @ axis))
+        normal = np.array([-axis[1], axis[0]])
+        rel = ends - ends[mid]
+        along, y = rel @ axis, rel @ normal
+        radius = 0.5 * cfg.manipulator_diameter_m
+        rim = np.sqrt(np.clip(1.0 - (y / radius) ** 2, 0.0, 1.0))
+        design = np.column_stack([np.ones_like(y), rim, y])
+        (c, b, k), *_ = np.linalg.lstsq(design, along, rcond=None)
+        fit_rms = float(np.sqrt(np.mean((design @ np.array([c, b, k]) - along) ** 2)))
+        skew = abs(float(k)) * cfg.manipulator_diameter_m
+        allowed = max(0.2 * cfg.manipulator_diameter_m, 1.5 / self.px_per_m)
+        fit_allowed = max(0.03 * cfg.manipulator_diameter_m, 0.7 / self.px_per_m)
+        factors['end_square'] = 1.0 - skew / allowed
+        factors['end_fit'] = 1.0 - fit_rms / fit_allowed
+        tip = ends[mid] + c * axis
+        if skew > allowed:
+            return tip, axis, (f'tube end is not square ({1000 * skew:.2f} mm skew): tip '
+                               'hidden or cut by an edge')
+        if fit_rms > fit_allowed or not -0.15 * radius <= b <= 0.7 * radius:
+            return tip, axis, (f'tube end is not a flat face ({1000 * fit_rms:.2f} mm off, rim '
+                               f'{1000 * b:.2f} mm): tip hidden or cut by something')
+        return tip, axis, ''
 
     # --- marker -------------------------------------------------------------------------
     def _with_marker(self, image: np.ndarray, trace: Trace, pts: np.ndarray, bridged: float,
