@@ -42,7 +42,8 @@ class ProfileHit:
     colours: np.ndarray         # (3 + k, C): inside, just outside the left edge (negative
     #                             offsets), just outside the right edge, then the tube at the
     #                             k shares ``across`` of its width from its centre
-    edges: int = 2              # 1: only one edge was seen (the other merged into something)
+    edges: int = 2              # 1: only one edge was seen (the other merged into something),
+    #                             0: found by its appearance (see CrossProfiler.match)
 
     @property
     def inside(self) -> np.ndarray:
@@ -231,11 +232,27 @@ class CrossProfiler:
                     score *= 0.3
                 if score > best_score:
                     best, best_score = (i, j, wij, contrast), score
-        if best is None or best[3] < self.min_contrast:
-            if colours is not None and width_px is not None:
-                return self._one_edge(v, step, peaks, pos_px, predicted_px, width, reach,
-                                      spread_c, colours)
-            return None
+        pair = None if best is None or best[3] < self.min_contrast else \
+            self._pair_hit(v, peaks, pos_px, best)
+        if colours is not None and width_px is not None and (
+                pair is None or not self.consistent(pair, colours, width)):
+            single = self._one_edge(v, step, peaks, pos_px, predicted_px, width, reach,
+                                    spread_c, colours)
+            if single is not None:
+                return single
+        return pair
+
+    def consistent(self, hit: ProfileHit, colours: np.ndarray, width: float) -> bool:
+        """The hit continues the tube: its width, and its inside the tube's colour."""
+        if abs(hit.width_px - width) > 0.15 * width:
+            return False
+        inside = colours[0]
+        contrast = max(float(np.linalg.norm(colours[1] - inside)),
+                       float(np.linalg.norm(colours[2] - inside)), 2.5 * self.min_contrast)
+        return float(np.linalg.norm(hit.colours[0] - inside)) <= 0.5 * contrast
+
+    def _pair_hit(self, v: np.ndarray, peaks: list, pos_px: list, best: tuple) -> ProfileHit:
+        n, h, ds, half = self.n, self.h, self.ds, self.half
         i, j, wij, contrast = best
         pa, pb = peaks[i], peaks[j]
         # colours: the tube between its edge zones (a highlight along it is averaged in, not
@@ -256,36 +273,100 @@ class CrossProfiler:
     def _one_edge(self, v: np.ndarray, step: np.ndarray, peaks: list, pos_px: list,
                   predicted_px: float, width: float, reach: float, spread_c: float,
                   colours: np.ndarray) -> ProfileHit | None:
-        """The tube from a single edge of the expected kind, or None (see :meth:`locate`)."""
+        """The tube from a single edge, or None (see :meth:`locate`).
+
+        The edge must be where one of the tube's edges is expected, clearly stronger than
+        ``min_contrast``, with the tube's colour on its inner side over the tube's width
+        and something else on its outer side: what is beyond may have changed (the tube
+        leaving a ruler behind it) and the other edge be lost against it.
+        """
         n, h, ds, half = self.n, self.h, self.ds, self.half
-        inside, sides = colours[0], (colours[1], colours[2])
+        inside = colours[0]
         unit = 1.0 / (h * self.LINES)                 # box sums -> colour steps
+        inv = 1.0 / self.LINES
+        least = 2.0 * self.min_contrast * math.sqrt(len(inside))
         best, best_score = None, 0.0
         for idx, k in enumerate(dict.fromkeys(peaks)):
-            g = step[k] * unit
-            gn = float(np.linalg.norm(g))
-            for side, sign in ((0, 0.5), (1, -0.5)):   # left edge: centre to its right
-                expect = inside - sides[0] if side == 0 else sides[1] - inside
-                en = float(np.linalg.norm(expect))
-                if en < self.min_contrast * math.sqrt(len(expect)):
-                    continue
-                if not 0.6 * en <= gn <= 1.6 * en or float(np.dot(g, expect)) < 0.85 * gn * en:
-                    continue
+            gn = float(np.linalg.norm(step[k])) * unit
+            if gn < least:
+                continue
+            for sign in (0.5, -0.5):                   # left edge: the tube to its right
                 centre = pos_px[idx] + sign * width
                 off = centre - predicted_px
-                if abs(off) > reach:
+                if abs(off) > max(reach, 0.5 * self.diameter_px):
                     continue
-                c = int(np.clip(round((centre + half) / ds), 0, n - 1))
-                if float(np.linalg.norm(v[c] / self.LINES - inside)) > 0.4 * en:
+                # the tube's colour from this edge to the middle, not beyond the edge
+                a = k + 1 if sign > 0 else max(k - int(0.5 * width / ds), 0)
+                b = min(k + int(0.5 * width / ds), n) if sign > 0 else k
+                outer = v[max(k - 2 * h, 0):max(k - 1, 1)] if sign > 0 else v[k + 2:k + 2 * h + 1]
+                if b - a < 2 or len(outer) == 0:
+                    continue
+                tube_side = v[a:b].mean(axis=0) * inv
+                if float(np.linalg.norm(tube_side - inside)) > 0.3 * gn:
+                    continue
+                if float(np.linalg.norm(outer.mean(axis=0) * inv - inside)) < 0.6 * gn:
                     continue
                 score = math.exp(-(off / spread_c) ** 2) * math.sqrt(gn)
                 if score > best_score:
-                    best, best_score = (centre, side, gn), score
+                    best, best_score = (centre, gn), score
         if best is None:
             return None
-        centre, side, gn = best
+        centre, gn = best
         across = np.clip(np.rint((centre + half + self.across * width) / ds), 0, n - 1)
         out = np.vstack([v[int(np.clip(round((centre + half) / ds), 0, n - 1))][None],
-                         v[across.astype(int)]]) * (1.0 / self.LINES)
+                         v[across.astype(int)]]) * inv
         hit_colours = np.vstack([out[:1], colours[1:3], out[1:]])
         return ProfileHit(centre, width, gn / math.sqrt(len(inside)), hit_colours, edges=1)
+
+    # --- appearance ---------------------------------------------------------------------
+    def template(self, v: np.ndarray, hit: ProfileHit) -> np.ndarray | None:
+        """The tube's look across it, edges and a margin included: (m, C) colours around
+        the hit's centre, for :meth:`match` (None if the profile does not reach that far)."""
+        c = (hit.offset_px + self.half) / self.ds
+        m = int(round(0.75 * hit.width_px / self.ds))
+        a, b = int(round(c)) - m, int(round(c)) + m + 1
+        if a < 0 or b > self.n:
+            return None
+        return v[a:b] * (1.0 / self.LINES)
+
+    def match(self, v: np.ndarray, k0: int, k1: int, template: np.ndarray,
+              predicted_px: float, reach: float, least: float = 0.85
+              ) -> tuple[float, float] | None:
+        """(centre offset, correlation) of the profile part that looks most like
+        ``template``, within ``reach`` diameters of the prediction; None below ``least``.
+
+        Normalised cross-correlation over all colour channels: a change of brightness
+        along the tube does not matter, its pattern (edges, highlight, shading) does.
+        Where neither edge pair nor single edge is trusted, this keeps the walk on the
+        tube (the points it gives are marked as such).
+        """
+        m = len(template)
+        t = template - template.mean(axis=0)
+        tn = float(np.sqrt(np.einsum('ij,ij->', t, t)))
+        if tn < self.min_contrast * math.sqrt(t.size):
+            return None
+        half_m = m // 2
+        centre = (predicted_px + self.half) / self.ds
+        r = int(reach * self.diameter_px / self.ds)
+        lo = max(int(round(centre)) - r - half_m, k0)
+        hi = min(int(round(centre)) + r + half_m + 1, k1)
+        if hi - lo < m:
+            return None
+        win = np.lib.stride_tricks.sliding_window_view(v[lo:hi] * (1.0 / self.LINES), m,
+                                                       axis=0)   # (k, C, m)
+        w = win - win.mean(axis=2, keepdims=True)
+        num = np.einsum('kcm,mc->k', w, t)
+        den = np.sqrt(np.einsum('kcm,kcm->k', w, w)) * tn
+        ncc = num / np.maximum(den, 1e-9)
+        j = int(np.argmax(ncc))
+        if ncc[j] < least:
+            return None
+        # sub-sample peak
+        frac = 0.0
+        if 0 < j < len(ncc) - 1:
+            a, b, c = ncc[j - 1], ncc[j], ncc[j + 1]
+            den2 = a - 2 * b + c
+            if den2 < 0:
+                frac = float(np.clip(0.5 * (a - c) / den2, -0.5, 0.5))
+        pos = lo + j + frac + half_m
+        return pos * self.ds - self.half, float(ncc[j])

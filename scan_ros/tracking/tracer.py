@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from scan_ros.tracking.profiles import CrossProfiler
+from scan_ros.tracking.profiles import CrossProfiler, ProfileHit
 
 
 @dataclass
@@ -78,6 +78,7 @@ class Tracer:
 
     MAX_TURN_CHANGE = 0.35                               # rad per step: sharper is not the tube
     END_LINES = (-0.4, -0.2, 0.0, 0.2, 0.4)              # axial lines at the end [diameters]
+    OUTSIDE = 0.75                                       # ... and beside it, on background
     COLOUR_RATE = 0.3                                    # weight of a new profile's colours
 
     def __init__(self, params: TraceParams) -> None:
@@ -99,7 +100,8 @@ class Tracer:
         dx, dy = float(direction[0]) / norm, float(direction[1]) / norm
         pts, measured, widths, contrasts = [(px, py)], [True], [], []
         colours = None                  # running inside / left / right colours (3, C)
-        single = 0                      # profiles placed by one edge
+        single = 0                      # profiles placed by one edge or by their look
+        template = None                 # the tube's look across it (CrossProfiler.match)
         tube_contrast = 0.0
         turn, gap, length, last_good = 0.0, 0.0, 0.0, 0
         good_turn, good_dir = 0.0, (dx, dy)
@@ -133,7 +135,14 @@ class Tracer:
                         hit = None
                 painted = False
                 if hit is not None and colours is not None:
-                    hit, painted = self._same_tube(hit, colours, tube_contrast, usual)
+                    hit, painted = self._same_tube(hit, colours, tube_contrast, usual,
+                                                   p.min_contrast)
+                matched = False
+                if hit is None and template is not None and usual is not None:
+                    found = prof.match(v, k0, k1, template, 0.0, 0.3 + 0.15 * gap / dpx)
+                    if found is not None:
+                        hit = ProfileHit(found[0], usual, 0.0, colours, edges=0)
+                        matched = True
             if hit is not None:
                 offset = hit.offset_px
                 mx, my = cx - offset * ey, cy + offset * ex
@@ -154,12 +163,17 @@ class Tracer:
                 dx, dy, gap = nx, ny, 0.0
                 if hit.edges == 2:
                     widths.append(hit.width_px)
+                    look = prof.template(v, hit)
+                    if look is not None:
+                        template = look if template is None or len(look) != len(template) \
+                            else template + self.COLOUR_RATE * (look - template)
                 else:
                     single += 1
-                contrasts.append(hit.contrast)
+                if not matched:
+                    contrasts.append(hit.contrast)
                 if colours is None:
                     colours = hit.colours
-                elif not painted:
+                elif not painted and not matched:
                     # running colours (exponential mean over the last few profiles)
                     colours = colours + self.COLOUR_RATE * (hit.colours - colours)
                 diff = colours[1:3] - colours[0]
@@ -193,7 +207,8 @@ class Tracer:
         return out
 
     @staticmethod
-    def _same_tube(hit, colours: np.ndarray, contrast: float, usual: float | None):
+    def _same_tube(hit, colours: np.ndarray, contrast: float, usual: float | None,
+                   floor: float):
         """(hit or None, painted): is the profile the tube seen so far?
 
         The tube's colour drifts slowly along it (shading, vignetting); something else in
@@ -203,6 +218,8 @@ class Tracer:
         before, is the tube with something painted on it (a marker dot): it is taken, but
         its colour does not change the tube's.
         """
+        # shading along a curling tube changes its colour by some tens of grey levels
+        contrast = max(contrast, 2.5 * floor)
         limit = 0.25 * contrast * contrast
         diff = hit.colours - colours
         d2 = np.einsum('ij,ij->i', diff, diff)
@@ -215,9 +232,21 @@ class Tracer:
 
     # --- the distal end -----------------------------------------------------------------
     def _find_end(self, image: np.ndarray, tr: Trace, d: np.ndarray, turn: float) -> None:
+        """Locate the end face on axial lines across the tube's end (see the module docs).
+
+        Two more lines run outside the tube, 0.75 diameters from its axis: they see the
+        background beside the tube at every point along the axis, so each inner line is
+        compared with what is beside it right there (a table that changes colour, a shadow
+        on one side, texture), not with colours remembered from further down the tube.
+        A sample is the tube's (or a dot's or highlight's on it) while it differs from both
+        outside lines by at least half as much as the line does on the tube; the end is
+        where it stops doing so for good (0.75 diameters, or to the image border if that
+        comes first); shorter breaks are see-through notches or something across it.
+        """
         p = self.p
         start = tr.points_px[-1]
         kappa = turn / p.step_px
+        start, d = self._recentre(image, tr, start, d, kappa)
         res = 0.5 if p.diameter_px < 24 else p.diameter_px / 48.0     # sample spacing [px]
         # from behind the last tube point (its strip reaches half its length past the end)
         behind = 0.5 * p.step_px + self.profiler.along_half
@@ -233,32 +262,37 @@ class Tracer:
         nx = n[0] * np.cos(kappa * t) - d[0] * np.sin(kappa * t)
         ny = n[1] * np.cos(kappa * t) - d[1] * np.sin(kappa * t)
         offs = np.asarray(self.END_LINES) * p.diameter_px
-        xs = (cx[None, :] + offs[:, None] * nx[None, :]).astype(np.float32)
-        ys = (cy[None, :] + offs[:, None] * ny[None, :]).astype(np.float32)
+        lines = np.concatenate([[-self.OUTSIDE], self.END_LINES, [self.OUTSIDE]]) * p.diameter_px
+        xs = (cx[None, :] + lines[:, None] * nx[None, :]).astype(np.float32)
+        ys = (cy[None, :] + lines[:, None] * ny[None, :]).astype(np.float32)
         hgt, wid = image.shape[:2]
         inside = (xs >= 0) & (xs <= wid - 1) & (ys >= 0) & (ys <= hgt - 1)
         v = cv2.remap(image, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         v = v.astype(np.float32)
         if v.ndim == 2:
             v = v[:, :, None]
-        left, right = tr.sides
+        # smooth along the axis a little (noise, texture): a box of about 1.5 px
+        k = max(1, int(round(1.5 / res)))
+        if k > 1:
+            v = cv2.blur(v, (k, 1), borderType=cv2.BORDER_REPLICATE)
+        left, right = v[0], v[-1]
         clear = int(np.ceil(0.75 * p.diameter_px / res))   # background for 0.75 D beyond
         least_clear = int(np.ceil(0.25 * p.diameter_px / res))  # ... or this, at the border
-        longest_other = int(np.ceil(1.5 * p.diameter_px / res))
-        plateau = int(np.ceil(2.0 / res))              # samples inside a blurred edge
+        longest_gap = int(np.ceil(1.0 * p.diameter_px / res))
         first = int(np.ceil((behind + p.step_px) / res))   # the tube must show up by then
-        ends, steps = [], []
-        for row, ok, tube in zip(v, inside, tr.tube_across, strict=True):
-            end = self._end_on_line(row, ok, first, clear, least_clear, longest_other, plateau,
-                                    tube, left, right)
+        floor = p.min_contrast * math.sqrt(v.shape[2])
+        ends, levels = [], []
+        for row, ok in zip(v[1:-1], inside[1:-1] & inside[0] & inside[-1], strict=True):
+            end = self._end_on_line(row, ok, left, right, first, clear, least_clear,
+                                    longest_gap, floor)
             if isinstance(end, str):
                 tr.end_problem = end
                 return
-            j, step = end
+            j, level = end
             ends.append(t[0] + j * res)
-            steps.append(step)
+            levels.append(level / math.sqrt(v.shape[2]))
         ends = np.array(ends)
-        tr.end_contrast = float(min(steps))
+        tr.end_contrast = float(min(levels))
         ka = kappa * ends
         safe = np.where(np.abs(ka) > 1e-9, ka, 1.0)
         along = np.where(np.abs(ka) > 1e-9, np.sin(ka) / safe * ends, ends)
@@ -272,60 +306,82 @@ class Tracer:
         tr.end_px = centres[mid]
         tr.end_direction = _rot(d, float(ka[mid]))
 
-    @staticmethod
-    def _end_on_line(row: np.ndarray, ok: np.ndarray, first: int, clear: int,
-                     least_clear: int, longest_other: int, plateau: int, tube: np.ndarray,
-                     left: np.ndarray, right: np.ndarray) -> tuple[float, float] | str:
-        """(sub-sample index of the end, its contrast) on one axial line, or the problem.
+    def _recentre(self, image: np.ndarray, tr: Trace, start: np.ndarray, d: np.ndarray,
+                  kappa: float) -> tuple[np.ndarray, np.ndarray]:
+        """The axis near the end from two fresh profiles behind the last tube point.
 
-        Samples are tube (nearest the tube's colour), background (nearest one of the two
-        outside colours: a shadow beside the tube is background too) or other (a painted
-        dot, a highlight). The end is where ``clear`` samples of background follow
-        (``least_clear`` when the image border comes first); shorter runs of background or
-        other (a see-through notch, a dot) between tube samples are part of the tube.
+        The last walk points may be off the axis (one edge only, something beside the
+        tube): the end's lines must run on the tube. Two profiles half a diameter and one
+        diameter back along the arc, both finding a pair of the tube's width, give the
+        axis there; otherwise the walk's own point and direction stay.
         """
-        d_tube = np.linalg.norm(row - tube, axis=1)
-        d_bg = np.minimum(np.linalg.norm(row - left, axis=1), np.linalg.norm(row - right, axis=1))
-        contrast = max(float(np.linalg.norm(tube - left)), float(np.linalg.norm(tube - right)))
-        is_bg = d_bg < np.minimum(d_tube, 0.5 * contrast)
-        is_tube = (d_tube <= d_bg) & ~is_bg
-        n = len(row)
-        # the search starts half a step behind the last tube point (the end face of a tube
-        # seen obliquely may cross an outer line before it; a notch may show background)
-        seen = np.flatnonzero(is_tube[:first])
+        prof, dpx = self.profiler, self.p.diameter_px
+        usual = float(np.median(tr.widths_px[-5:])) if tr.widths_px else dpx
+        centres = []
+        n = np.array([-d[1], d[0]])
+        for back in (0.5 * dpx, 1.0 * dpx):
+            # the point ``back`` before the last one on the walk's arc, and its direction
+            if abs(kappa) > 1e-9:
+                along, side = -np.sin(kappa * back) / kappa, (1 - np.cos(kappa * back)) / kappa
+            else:
+                along, side = -back, 0.0
+            c = start + along * d + side * n
+            direction = _rot(d, -kappa * back)
+            v, k0, k1 = prof.sample(image, float(c[0]), float(c[1]), float(direction[0]),
+                                    float(direction[1]))
+            hit = prof.locate(v, k0, k1, 0.0, usual, 0.4)
+            if hit is None or abs(hit.width_px - usual) > 0.1 * usual:
+                return start, d
+            nrm = np.array([-direction[1], direction[0]])
+            centres.append(c + hit.offset_px * nrm)
+        axis = centres[0] - centres[1]
+        norm = float(np.linalg.norm(axis))
+        if norm < 0.25 * dpx:
+            return start, d
+        axis /= norm
+        # the point half a diameter back, carried forward to where the walk ended
+        ahead = float(np.dot(start - centres[0], axis))
+        return centres[0] + max(ahead, 0.0) * axis, _rot(axis, 0.5 * kappa * max(ahead, 0.0))
+
+    @staticmethod
+    def _end_on_line(row: np.ndarray, ok: np.ndarray, left: np.ndarray, right: np.ndarray,
+                     first: int, clear: int, least_clear: int, longest_gap: int,
+                     floor: float) -> tuple[float, float] | str:
+        """(sub-sample index of the end, the line's contrast on the tube) or the problem."""
+        diff = np.minimum(np.linalg.norm(row - left, axis=1),
+                          np.linalg.norm(row - right, axis=1))
+        # how much the line differs from the background on the tube: behind the last tube
+        # point (the very first samples), where it surely is the tube
+        level = float(np.median(diff[:max(3, first // 4)]))
+        if level < floor:
+            return 'the tube does not reach its last point'
+        thr = 0.5 * level
+        on = diff >= thr
+        seen = np.flatnonzero(on[:first])
         if len(seen) == 0:
             return 'the tube does not reach its last point'
-        j, other, visible = int(seen[0]) + 1, 0, 0
+        n = len(row)
+        j, gap = int(seen[0]) + 1, 0
         while True:
             if j >= n:
                 return 'tube runs on past the search window'
             if not ok[j]:
                 return 'tip at the image border'
-            if is_bg[j]:
+            if not on[j]:
                 visible = int(np.count_nonzero(ok[j:j + clear]))
                 if visible < clear and visible < least_clear:
                     return 'tip at the image border'
                 if visible < clear and j + visible >= n:
                     return 'tube runs on past the search window'
-                run = slice(j, j + visible)
-                if np.count_nonzero(is_bg[run]) == visible and not np.any(is_tube[run]):
+                if np.count_nonzero(on[j:j + visible]) <= 0.1 * visible:
                     break
-            if is_tube[j]:
-                other = 0
+                gap += 1
+                if gap > longest_gap:
+                    return 'no clean end after the last tube point'
             else:
-                other += 1
-                if other > longest_other:
-                    return ('no clean end after the last tube point' if is_bg[j] else
-                            'something other than the tube beyond its last point')
+                gap = 0
             j += 1
-        # sub-sample crossing between the last object sample and the first background one,
-        # at half way between the background and the object's own colour (the tube's, or
-        # inside a dot the colour a little before its blurred edge)
         a = j - 1
-        obj = tube if is_tube[a] else row[max(a - min(other - 1, plateau), 0)]
-        fa = float(np.linalg.norm(row[a] - obj) - d_bg[a])
-        fb = float(np.linalg.norm(row[j] - obj) - d_bg[j])
-        frac = 0.5 if fb <= fa else min(max(-fa / (fb - fa), 0.0), 1.0)
-        beyond = row[j + 1:j + visible].mean(axis=0) if visible > 1 else row[j]
-        step = float(np.linalg.norm(obj - beyond)) / math.sqrt(len(tube))
-        return a + frac, step
+        fa, fb = float(diff[a]) - thr, float(diff[j]) - thr
+        frac = 0.5 if fa <= fb else min(max(fa / (fa - fb), 0.0), 1.0)
+        return a + frac, level
