@@ -2,7 +2,9 @@
 
 The whole frame is searched at reduced resolution (cheap at 1080p), then the best blob is
 measured at full resolution in a small window: its centroid and its area. A blob much
-smaller than the bead's expected size is a partly hidden marker and is not trusted.
+smaller than the bead's expected size (under ``MIN_AREA`` of it: lighting and JPEG colour
+subsampling already take some of a painted dot's saturated area) is a partly hidden
+marker and is not trusted.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ class MarkerHit:
 
 class MarkerFinder:
     """Hue/saturation/value thresholds for one marker colour and bead size."""
+
+    MIN_AREA = 0.45     # seen share of the bead's area below which it counts as hidden
 
     def __init__(self, color: str, diameter_px: float, hue_tolerance_deg: float = 20.0,
                  min_saturation: int = 90, min_value: int = 60) -> None:
@@ -89,7 +93,7 @@ class MarkerFinder:
             return None, 'marker not seen'
         centre += (x0, y0)
         ratio = area / self.expected_area
-        if ratio < 0.6:
+        if ratio < self.MIN_AREA:
             return None, f'marker partly hidden ({100 * ratio:.0f}% of its area seen)'
         if ratio > 2.0:
             return None, f'marker blob too large ({ratio:.1f}x the bead)'
