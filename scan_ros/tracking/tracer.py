@@ -334,14 +334,21 @@ class Tracer:
                 return start, d
             nrm = np.array([-direction[1], direction[0]])
             centres.append(c + hit.offset_px * nrm)
-        axis = centres[0] - centres[1]
-        norm = float(np.linalg.norm(axis))
+        chord = centres[0] - centres[1]
+        norm = float(np.linalg.norm(chord))
         if norm < 0.25 * dpx:
             return start, d
-        axis /= norm
-        # the point half a diameter back, carried forward to where the walk ended
-        ahead = float(np.dot(start - centres[0], axis))
-        return centres[0] + max(ahead, 0.0) * axis, _rot(axis, 0.5 * kappa * max(ahead, 0.0))
+        # the chord between the two points runs along the tangent half way between them
+        # (0.75 D back); carried forward on the arc to the walk's last point
+        tangent = _rot(chord / norm, 0.25 * kappa * dpx)        # at 0.5 D back
+        n0 = np.array([-tangent[1], tangent[0]])
+        b = 0.5 * dpx
+        if abs(kappa) > 1e-9:
+            pos = centres[0] + np.sin(kappa * b) / kappa * tangent \
+                + (1 - np.cos(kappa * b)) / kappa * n0
+        else:
+            pos = centres[0] + b * tangent
+        return pos, _rot(tangent, kappa * b)
 
     @staticmethod
     def _end_on_line(row: np.ndarray, ok: np.ndarray, left: np.ndarray, right: np.ndarray,
