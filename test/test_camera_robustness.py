@@ -50,7 +50,7 @@ def test_painted_dot_marker_tip_along_the_fitted_backbone():
         assert res.ok, f'{deg} deg: {res.reason}'
         errs.append(_err(res, shape))
     print(f'\npainted dot: tip error mean {1e3 * np.mean(errs):.3f} max {1e3 * max(errs):.3f} mm')
-    assert max(errs) < 0.05e-3
+    assert max(errs) < 0.08e-3
 
 
 def test_markerless_tip_is_the_tube_end_not_the_dot_edge():

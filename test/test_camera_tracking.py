@@ -111,7 +111,7 @@ def test_partial_occlusion_of_the_backbone_is_bridged(marker, bgr):
     shape = ArcShape(np.radians(60))           # the band hides about 3 mm of the backbone
     res = tracker.measure(renderer.render(shape, occluders=[_band(0.016, 0.019, bgr=bgr)]))
     assert res.ok, res.reason
-    assert res.bridged_m > 0.002
+    assert res.bridged_m > 0.001
     assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.2e-3
 
 

@@ -108,7 +108,7 @@ class Tracer:
         stop = 'gap'
         # the profile's centre must be inside the image; the profile itself may be cut by
         # the border as long as the tube's edges are in (see CrossProfiler.sample)
-        margin = prof.along_half + 1.0
+        margin = 1.0
         while True:
             if length > p.max_length_px:
                 stop = 'too long'
@@ -249,7 +249,7 @@ class Tracer:
         start, d = self._recentre(image, tr, start, d, kappa)
         res = 0.5 if p.diameter_px < 24 else p.diameter_px / 48.0     # sample spacing [px]
         # from behind the last tube point (its strip reaches half its length past the end)
-        behind = 0.5 * p.step_px + self.profiler.along_half
+        behind = p.step_px + 2.0 * self.profiler.along_half
         t = np.arange(-behind, p.step_px + 1.5 * p.diameter_px, res)
         if abs(kappa) > 1e-9:
             along, side = np.sin(kappa * t) / kappa, (1 - np.cos(kappa * t)) / kappa
@@ -308,12 +308,12 @@ class Tracer:
 
     def _recentre(self, image: np.ndarray, tr: Trace, start: np.ndarray, d: np.ndarray,
                   kappa: float) -> tuple[np.ndarray, np.ndarray]:
-        """The axis near the end from two fresh profiles behind the last tube point.
+        """The walk's last point moved onto the axis by two fresh profiles behind it.
 
         The last walk points may be off the axis (one edge only, something beside the
         tube): the end's lines must run on the tube. Two profiles half a diameter and one
-        diameter back along the arc, both finding a pair of the tube's width, give the
-        axis there; otherwise the walk's own point and direction stay.
+        diameter back along the arc, both finding a pair of the tube's width, say where
+        the axis is across; otherwise the walk's own point stays.
         """
         prof, dpx = self.profiler, self.p.diameter_px
         usual = float(np.median(tr.widths_px[-5:])) if tr.widths_px else dpx
@@ -334,21 +334,19 @@ class Tracer:
                 return start, d
             nrm = np.array([-direction[1], direction[0]])
             centres.append(c + hit.offset_px * nrm)
-        chord = centres[0] - centres[1]
-        norm = float(np.linalg.norm(chord))
-        if norm < 0.25 * dpx:
-            return start, d
-        # the chord between the two points runs along the tangent half way between them
-        # (0.75 D back); carried forward on the arc to the walk's last point
-        tangent = _rot(chord / norm, 0.25 * kappa * dpx)        # at 0.5 D back
-        n0 = np.array([-tangent[1], tangent[0]])
-        b = 0.5 * dpx
+        # the walk's direction is the steadier (smoothed over many steps); its point is
+        # moved across to where the two profiles put the axis, on average
+        shift = 0.5 * float((centres[0] - self._on_arc(start, d, kappa, -0.5 * dpx)) @ n
+                            + (centres[1] - self._on_arc(start, d, kappa, -1.0 * dpx)) @ n)
+        return start + shift * n, d
+
+    @staticmethod
+    def _on_arc(start: np.ndarray, d: np.ndarray, kappa: float, s: float) -> np.ndarray:
+        """The point ``s`` along the arc through ``start`` with direction ``d``."""
+        n = np.array([-d[1], d[0]])
         if abs(kappa) > 1e-9:
-            pos = centres[0] + np.sin(kappa * b) / kappa * tangent \
-                + (1 - np.cos(kappa * b)) / kappa * n0
-        else:
-            pos = centres[0] + b * tangent
-        return pos, _rot(tangent, kappa * b)
+            return start + np.sin(kappa * s) / kappa * d + (1 - np.cos(kappa * s)) / kappa * n
+        return start + s * d
 
     @staticmethod
     def _end_on_line(row: np.ndarray, ok: np.ndarray, left: np.ndarray, right: np.ndarray,
@@ -359,7 +357,7 @@ class Tracer:
                           np.linalg.norm(row - right, axis=1))
         # how much the line differs from the background on the tube: behind the last tube
         # point (the very first samples), where it surely is the tube
-        level = float(np.median(diff[:max(3, first // 4)]))
+        level = float(np.percentile(diff[:max(3, first // 2)], 75))
         if level < floor:
             return 'the tube does not reach its last point'
         thr = 0.5 * level

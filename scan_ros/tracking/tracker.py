@@ -341,8 +341,11 @@ class BackboneTracker:
         tip, axis, problem = self._end_face(trace, factors)
         if problem:
             return self._lost(problem, trace, factors)
-        # walk points past the end face (the last strips overlap the end) are not backbone
+        # the last walk points past the end face (their strips overlapped the end) are not
+        # backbone; only those near the end (a curl brings the tube's middle round again)
         before = (pts - tip) @ axis < -0.25 * cfg.step_m
+        near_end = np.linalg.norm(pts - tip, axis=1) < 2.0 * cfg.manipulator_diameter_m
+        before |= ~near_end
         before[0] = True
         path = np.vstack([pts[before], tip])
         length = _polyline_length(path)
