@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 POLARITIES = ('auto', 'dark', 'bright')
+STAIRCASE = 0.3
 
 
 @dataclass
@@ -227,7 +228,7 @@ class CrossProfiler:
                 score = math.sqrt(contrast) * math.exp(-((wij - width) / spread_w) ** 2
                                             - (off / spread_c) ** 2)
                 if between:
-                    score *= 0.3
+                    score *= STAIRCASE
                 if wrong_way:
                     score *= 0.3
                 if score > best_score:
@@ -244,7 +245,7 @@ class CrossProfiler:
 
     def consistent(self, hit: ProfileHit, colours: np.ndarray, width: float) -> bool:
         """The hit continues the tube: its width, and its inside the tube's colour."""
-        if abs(hit.width_px - width) > 0.15 * width:
+        if abs(hit.width_px - width) > 0.08 * width:
             return False
         inside = colours[0]
         contrast = max(float(np.linalg.norm(colours[1] - inside)),

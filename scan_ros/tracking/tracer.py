@@ -131,7 +131,7 @@ class Tracer:
                 if hit is not None and len(widths) >= 3:
                     # the tube keeps its width: a much narrower or wider profile is the end
                     # face cut by the strip, a partial occlusion or something else
-                    if abs(hit.width_px - usual) > 0.15 * usual:
+                    if abs(hit.width_px - usual) > 0.1 * usual:
                         hit = None
                 painted = False
                 if hit is not None and colours is not None:

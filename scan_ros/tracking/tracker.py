@@ -384,6 +384,10 @@ class BackboneTracker:
                     f'{1000 * tol:.2f} mm')
         return ''
 
+    # a face's rim shows past its centre by R sin(viewing angle): 0.4 R is a camera 24 deg
+    # off the end's normal, more than a bench camera's corner; beyond that it is no face
+    MAX_RIM = 0.4
+
     def _end_face(self, trace: Trace, factors: dict) -> tuple[np.ndarray, np.ndarray, str]:
         """The end face's centre (plane x, z) from where the axial lines cross the outline.
 
@@ -418,7 +422,7 @@ class BackboneTracker:
         if skew > allowed:
             return tip, axis, (f'tube end is not square ({1000 * skew:.2f} mm skew): tip '
                                'hidden or cut by an edge')
-        if fit_rms > fit_allowed or not -0.15 * radius <= b <= 0.7 * radius:
+        if fit_rms > fit_allowed or not -0.15 * radius <= b <= self.MAX_RIM * radius:
             return tip, axis, (f'tube end is not a flat face ({1000 * fit_rms:.2f} mm off, rim '
                                f'{1000 * b:.2f} mm): tip hidden or cut by something')
         return tip, axis, ''
