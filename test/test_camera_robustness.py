@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from camera_scenes import bench_camera, setup
+from camera_scenes import bench_camera, centreline_distance, setup
 
 from scan_ros.hardware.camera.render import ArcShape, Occluder, centreline
 
@@ -104,7 +104,8 @@ def test_cable_across_the_tube_does_not_divert_the_walk(marker):
     cable = Occluder(_band((-0.02, 0.012), (0.03, 0.030), 0.0008), (30, 30, 32))
     res = tracker.measure(renderer.render(shape, occluders=[cable]))
     assert res.ok, res.reason
-    assert res.bridged_m > 0 and _err(res, shape) < 0.1e-3
+    assert _err(res, shape) < 0.1e-3
+    assert centreline_distance(res.backbone_m, shape) < 0.2e-3    # never onto the cable
 
 
 def test_cable_beside_the_tube_does_not_divert_the_walk():
@@ -146,8 +147,8 @@ def test_confidence_reports_the_weakest_evidence():
     band = Occluder(np.array([[-0.05, 0.016], [0.05, 0.016], [0.05, 0.019], [-0.05, 0.019]]),
                     BG)
     hidden = tracker.measure(renderer.render(shape, occluders=[band]))
-    assert hidden.ok and hidden.confidence < clean.confidence
-    assert min(hidden.factors, key=hidden.factors.get) == 'seen'
+    assert hidden.ok and hidden.factors['seen'] < clean.factors['seen'] == 1.0
+    assert hidden.confidence <= hidden.factors['seen']
     _, strict = setup('none', 640, 480, tracker=dict(min_confidence=0.99))
     res = strict.measure(renderer.render(shape, occluders=[band]))
     assert not res.ok and res.tip_m is None and 'confidence' in res.reason
