@@ -51,12 +51,20 @@ class ProfileHit:
         return self.colours[0]
 
 
+def _dist2(a: list, b: list) -> float:
+    """Squared distance of two short colour lists (cheaper than numpy for 3 values)."""
+    if len(a) == 3:
+        d0, d1, d2 = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+        return d0 * d0 + d1 * d1 + d2 * d2
+    return sum((x - y) * (x - y) for x, y in zip(a, b, strict=True))
+
+
 class CrossProfiler:
     """Samples cross profiles and finds the tube in them; no per-frame state."""
 
     LINES = 7                      # parallel lines per profile, averaged
     WEAK_EDGE = 0.35               # the weaker edge may have this share of min_contrast
-    MAX_PEAKS = 12                 # strongest edge candidates considered per profile
+    MAX_PEAKS = 8                  # strongest edge candidates considered per profile
 
     def __init__(self, diameter_px: float, step_px: float, min_contrast: float,
                  polarity: str = 'auto', across: tuple[float, ...] = (0.0,)) -> None:
@@ -65,6 +73,7 @@ class CrossProfiler:
         d = float(diameter_px)
         self.diameter_px = d
         self.across = np.asarray(across, np.float64)
+        self._across_list = [float(f) for f in across]
         self.min_contrast = float(min_contrast)
         self.polarity = polarity
         self.half = 1.6 * d + 4.0                       # half length of a profile [px]
@@ -189,6 +198,7 @@ class CrossProfiler:
             pos_px.append((k + frac) * ds - half)
         width = self.diameter_px if width_px is None else float(width_px)
         g = step[peaks].tolist()
+        gsum = [sum(x) for x in g] if self.polarity != 'auto' else None
         lo_w, hi_w = 0.7 * width, 1.4 * width
         polarity = self.polarity
         # the width seen along the walk is known to a few percent: a pair 10 % wider is a
@@ -204,24 +214,23 @@ class CrossProfiler:
                     continue
                 if wij > hi_w:
                     break
-                gj = g[j]
                 # polarity on average over both sides, and only preferred: the background
                 # behind a tube changes along it (a white ruler behind part of a white tube)
                 wrong_way = False
                 if polarity != 'auto':
-                    rise = sum(gi) - sum(gj)          # (inside - left) + (inside - right)
+                    rise = gsum[i] - gsum[j]          # (inside - left) + (inside - right)
                     wrong_way = (rise >= 0) if polarity == 'dark' else (rise <= 0)
                 # the inside differs from both outsides the same way (shading and a shadow
                 # on one side change how much, not which way); else it lies between them in
                 # colour: a tube in front of an edge (a ruler's, a shadow's) looks like that,
                 # and so does a step between two backgrounds: taken only if nothing better
-                between = sum(x * y for x, y in zip(gi, gj, strict=True)) >= 0.0
                 off = 0.5 * (pi + pos_px[j]) - predicted_px
                 if abs(off) > reach:
                     continue
                 lo_c = min(sizes[i], sizes[j])
                 if lo_c < weak:
                     continue
+                between = sum(x * y for x, y in zip(gi, g[j], strict=True)) >= 0.0
                 contrast = math.sqrt(sizes[i] * sizes[j])
                 # where and how wide decide; contrast only a little (a highlight along the
                 # tube or a cable behind it has stronger edges than the tube's own)
@@ -247,28 +256,37 @@ class CrossProfiler:
         """The hit continues the tube: its width, and its inside the tube's colour."""
         if abs(hit.width_px - width) > 0.08 * width:
             return False
-        inside = colours[0]
-        contrast = max(float(np.linalg.norm(colours[1] - inside)),
-                       float(np.linalg.norm(colours[2] - inside)), 2.5 * self.min_contrast)
-        return float(np.linalg.norm(hit.colours[0] - inside)) <= 0.5 * contrast
+        inside, left, right = colours[:3].tolist()
+        own = hit.colours[0].tolist()
+        contrast2 = max(_dist2(left, inside), _dist2(right, inside),
+                        (2.5 * self.min_contrast) ** 2)
+        return _dist2(own, inside) <= 0.25 * contrast2
 
     def _pair_hit(self, v: np.ndarray, peaks: list, pos_px: list, best: tuple) -> ProfileHit:
+        """The hit of a chosen pair, with its colours read off box means of the profile."""
         n, h, ds, half = self.n, self.h, self.ds, self.half
         i, j, wij, contrast = best
         pa, pb = peaks[i], peaks[j]
-        # colours: the tube between its edge zones (a highlight along it is averaged in, not
-        # hit or missed), and one box beyond each edge
-        a0, a1 = pa + h, pb - h + 1
+        centre = 0.5 * (pos_px[i] + pos_px[j])
+        # colours: the tube's middle (a box 0.3 D wide: a highlight along it is averaged in),
+        # one box beyond each edge, and the tube across at fixed shares of its width (its
+        # shading and highlights: what each axial line should see on the tube at its end)
+        top = n - 1
+        a0, a1 = pa + h, pb - h + 1                       # the tube between its edge zones
         if a1 <= a0:
             a0, a1 = (pa + pb) // 2, (pa + pb) // 2 + 1
-        b0, c1 = max(pa - 2 * h, 0), min(pb + 2 * h + 1, n)
-        centre = 0.5 * (pos_px[i] + pos_px[j])
-        # and the tube's own colours across it (its shading and highlights) at fixed shares
-        # of its width: what each axial line should see on the tube at its end
-        across = np.clip(np.rint((centre + half + self.across * wij) / ds), 0, n - 1)
-        colours = np.vstack([v[a0:a1].mean(axis=0), v[b0:max(pa - h, b0 + 1)].mean(axis=0),
-                             v[min(pb + h + 1, c1 - 1):c1].mean(axis=0),
-                             v[across.astype(int)]]) * (1.0 / self.LINES)
+        b0, b1 = max(pa - 2 * h, 0), max(pa - h, 1)       # a box beyond each edge
+        c0, c1 = min(pb + h + 1, top - 1), min(pb + 2 * h + 1, top)
+        b1, a0 = min(b1, a0), max(a0, b1)
+        a1, c0 = min(a1, c0), max(c0, a1)
+        if b0 >= b1:
+            b0 = max(b1 - 1, 0)
+        sums = np.add.reduceat(v, [b0, b1, a0, a1, c0, c1], axis=0)[[2, 0, 4]]
+        counts = np.array([[a1 - a0], [b1 - b0], [c1 - c0]], np.float32)
+        across = [min(max(int(round((centre + half + f * wij) / ds)), 0), top)
+                  for f in self._across_list]
+        colours = np.concatenate([sums / np.maximum(counts, 1.0), v[across]]) \
+            * (1.0 / self.LINES)
         return ProfileHit(centre, wij, contrast, colours)
 
     def _one_edge(self, v: np.ndarray, step: np.ndarray, peaks: list, pos_px: list,

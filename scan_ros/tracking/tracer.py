@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from scan_ros.tracking.profiles import CrossProfiler, ProfileHit
+from scan_ros.tracking.profiles import CrossProfiler, ProfileHit, _dist2
 
 
 @dataclass
@@ -93,6 +93,10 @@ class Tracer:
         prof = self.profiler
         h, w = image.shape[:2]
         poly = p.exclusion_px
+        base_x, base_y = float(start_px[0]), float(start_px[1])
+        # the base region can only matter this close to the base point
+        poly_reach = 0.0 if poly is None else float(
+            np.max(np.hypot(poly[..., 0] - base_x, poly[..., 1] - base_y)))
         step_px = p.step_px
         dpx = p.diameter_px
         px, py = float(start_px[0]), float(start_px[1])
@@ -121,7 +125,8 @@ class Tracer:
                 stop = 'left image' if gap == 0 else 'gap'
                 break
             hit = None
-            if poly is None or cv2.pointPolygonTest(poly, (cx, cy), False) < 0:
+            if poly is None or math.hypot(cx - base_x, cy - base_y) > poly_reach or \
+                    cv2.pointPolygonTest(poly, (cx, cy), False) < 0:
                 v, k0, k1 = prof.sample(image, cx, cy, ex, ey)
                 usual = sorted(widths[-5:])[(min(len(widths), 5) - 1) // 2] if widths else None
                 # walking, the prediction is good to a fraction of a diameter; behind a
@@ -176,8 +181,8 @@ class Tracer:
                 elif not painted and not matched:
                     # running colours (exponential mean over the last few profiles)
                     colours = colours + self.COLOUR_RATE * (hit.colours - colours)
-                diff = colours[1:3] - colours[0]
-                tube_contrast = math.sqrt(float(np.einsum('ij,ij->i', diff, diff).max()))
+                inside, left, right = colours[:3].tolist()
+                tube_contrast = math.sqrt(max(_dist2(left, inside), _dist2(right, inside)))
                 measured.append(True)
                 last_good = len(pts)
                 good_turn, good_dir = turn, (dx, dy)
@@ -221,8 +226,8 @@ class Tracer:
         # shading along a curling tube changes its colour by some tens of grey levels
         contrast = max(contrast, 2.5 * floor)
         limit = 0.25 * contrast * contrast
-        diff = hit.colours - colours
-        d2 = np.einsum('ij,ij->i', diff, diff)
+        d2 = [_dist2(a, b) for a, b in zip(hit.colours[:3].tolist(), colours[:3].tolist(),
+                                             strict=True)]
         if d2[0] <= limit:
             return hit, False
         if usual is not None and abs(hit.width_px - usual) <= 0.05 * usual \
@@ -357,7 +362,8 @@ class Tracer:
                           np.linalg.norm(row - right, axis=1))
         # how much the line differs from the background on the tube: behind the last tube
         # point (the very first samples), where it surely is the tube
-        level = float(np.percentile(diff[:max(3, first // 2)], 75))
+        head = np.sort(diff[:max(3, first // 2)])
+        level = float(head[int(0.75 * (len(head) - 1))])
         if level < floor:
             return 'the tube does not reach its last point'
         thr = 0.5 * level
