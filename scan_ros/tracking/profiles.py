@@ -1,24 +1,28 @@
-"""Where the tube crosses a short line across it: edge pairs in a colour profile.
+"""Where the tube crosses a short strip across it: edge pairs in a colour profile.
 
-A cross profile is a strip of a few parallel lines across the predicted centreline,
-sampled in the image's own colours (grey images work too) and averaged along the tube.
-The tube is found by its two edges, not by a threshold between one global foreground
-and background level, so that
+A cross profile is a strip of parallel lines across the predicted centreline, about one
+joint pitch long (0.6 diameters: an open notched tube averages to one silhouette),
+sampled in the image's own colours (grey images work too) and summed along the tube. The
+tube is found by its two edges, not by a threshold between one global foreground and
+background level, so that
 
 * it may be darker or brighter than the background, or differ only in hue
-  (``polarity`` auto), and shading across the tube or a gradient along the table do not
-  move it;
+  (``polarity`` auto; dark or bright are only preferred), and shading across the tube or
+  a gradient along the table do not move it;
 * an edge is a step in colour between the box means on its two sides (a box-difference
-  filter about 0.12 diameters wide), located at the peak of the step's size to a fraction
-  of a pixel; the step's size is the edge contrast in grey levels;
-* the tube is the pair of edges about one diameter apart whose inside differs from both
-  outsides the same way, with the best contrast, nearest the prediction. A cast shadow
-  beside the tube is told apart by its width (tube and shadow together are too wide to be
-  the tube) and by where it is (beside the prediction, not on it); a thin cable or a
-  ruler's edge has no partner edge a diameter away.
+  filter 0.15 diameters wide), located at the peak of the step's size to a fraction of a
+  pixel; the step's size is the edge contrast in grey levels;
+* the tube is the pair of edges of the tube's width whose inside differs from both
+  outsides the same way, nearest the prediction; contrast only has to pass
+  ``min_contrast`` (a highlight along the tube or a cable behind it has stronger edges
+  than the tube's own). A cast shadow beside the tube is told apart by its width (tube and
+  shadow together are too wide) and by where it is (beside the prediction, not on it); a
+  thin cable or a ruler's edge has no partner edge a diameter away.
 
-Only the strip is read, so the cost does not grow with the image size. Nothing here
-imports rclpy.
+When no pair fits, one edge with the tube's colour on its inner side and the known width
+may place the tube (the other edge lost against something of the tube's colour), and
+:meth:`CrossProfiler.match` finds the tube by its look. Only the strip is read, so the
+cost does not grow with the image size. Nothing here imports rclpy.
 """
 
 from __future__ import annotations

@@ -8,18 +8,20 @@ midpoint. Only a few thousand pixels are read per frame, so the cost does not gr
 resolution, and the walk keeps going round bends of any angle (past 180 degrees the tip
 points back at the base).
 
-A profile is taken only if it continues the tube: about the tube's width, its centre
-near the prediction and its inside the tube's colour (a crossing cable, a ruler or the
-shadow does not divert the walk); where no such profile is found the walk coasts along
-the predicted arc for up to ``max_gap_px`` and picks the tube up again behind the
-occluder. Profiles may be cut by the image border as long as the tube's edges are inside.
+A profile is taken only if it continues the tube: of the tube's width, its centre near the
+prediction and its inside the tube's colour (a crossing cable, a ruler or the shadow does
+not divert the walk). When the pair fails, one edge of the expected kind and the known
+width may place the tube, or its look across it (correlation with the last profiles);
+where nothing does, the walk coasts along the predicted arc for up to ``max_gap_px`` and
+picks the tube up again behind the occluder. Profiles may be cut by the image border as
+long as the tube's edges are inside.
 
-At the end, the distal end face is located on three lines along the axis: each sample is
-classed as tube, background (the colours just outside the tube's two edges, so a shadow
-beside the tube counts as background) or other (a painted dot, a highlight), and the end
-is where a clean run of background starts; a dot on the tube is part of the tube. The
-caller checks the three ends lie on a face square to the axis (a skewed edge is an
-occluder, not the end).
+At the end, the walk's last point is moved onto the axis by two fresh profiles behind it,
+and the distal end face is located on five lines along the axis, each compared with two
+lines just beside the tube (what lies beside it right there): the end is where a line
+stops differing from both for good; shorter breaks (a see-through notch, a painted dot)
+are part of the tube. The caller fits the end face to the five crossings (seen in
+perspective, square to the axis; a skewed edge is an occluder, not the end).
 """
 
 from __future__ import annotations

@@ -59,8 +59,8 @@ class TrackerConfig:
     max_gap_m: float = setting(0.008, 'longest hidden stretch of backbone bridged [m]',
                                low=0.0, high=0.05)
     foreground: str = setting('auto', 'the manipulator is darker (dark) or brighter (bright) '
-                              'than the background, or either, or differs only in colour '
-                              '(auto)', choices=POLARITIES)
+                              'than the background (preferred, not required), or either, '
+                              'or differs only in colour (auto)', choices=POLARITIES)
     min_contrast: float = setting(8.0, 'least contrast of the tube\'s edges against the '
                                   'background, geometric mean of the two (the weaker may '
                                   'have a third of it) [grey levels]', low=1.0, high=255.0)
