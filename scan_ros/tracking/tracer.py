@@ -89,8 +89,10 @@ class Tracer:
                                       params.polarity, self.END_LINES)
 
     # --- the walk -----------------------------------------------------------------------
-    def trace(self, image: np.ndarray, start_px: np.ndarray, direction: np.ndarray) -> Trace:
-        """Walk from ``start_px`` (the base point) along ``direction`` to the distal end."""
+    def trace(self, image: np.ndarray, start_px: np.ndarray, direction: np.ndarray,
+              find_end: bool = True) -> Trace:
+        """Walk from ``start_px`` (the base point) along ``direction`` to the distal end
+        (and find the end face, unless ``find_end`` is false: a marker gives the tip)."""
         p = self.p
         prof = self.profiler
         h, w = image.shape[:2]
@@ -206,7 +208,8 @@ class Tracer:
             out.tube_colour, out.sides = colours[0], (colours[1], colours[2])
             out.tube_across = colours[3:]
         if stop == 'gap' and colours is not None:
-            self._find_end(image, out, np.array(good_dir), good_turn)
+            if find_end:
+                self._find_end(image, out, np.array(good_dir), good_turn)
         elif stop != 'gap':
             out.end_problem = stop
         else:

@@ -323,7 +323,8 @@ class BackboneTracker:
         if problem:
             return self._lost(problem)
         cfg = self.cfg
-        trace = self.tracer.trace(image, self.base_px, self.direction_px)
+        trace = self.tracer.trace(image, self.base_px, self.direction_px,
+                                  find_end=self.marker is None)
         if trace.stop == 'left image':
             return self._lost('manipulator runs over the image border', trace)
         if len(trace.points_px) < 2:
