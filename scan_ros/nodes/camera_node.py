@@ -23,7 +23,6 @@ import dataclasses
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -38,8 +37,8 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CompressedImage, Image
 
 from scan_ros import names
-from scan_ros.config import ConfigError, field_info, from_mapping, setting
-from scan_ros.hardware.camera.config import CameraSourceConfig, make_source
+from scan_ros.config import ConfigError, field_info, from_mapping
+from scan_ros.hardware.camera.config import CameraNodeConfig, CameraSourceConfig, make_source
 from scan_ros.hardware.camera.pushed import PushSource, image_from_fields
 from scan_ros.hardware.camera.sim import (
     SimCameraConfig,
@@ -59,30 +58,6 @@ try:  # on the bench (apt ROS); not installable in the development environment
     from tf2_msgs.msg import TFMessage
 except ImportError:
     TFMessage = None
-
-
-@dataclass
-class CameraNodeConfig(CameraSourceConfig, TrackerConfig, SimCameraConfig):
-    """Every camera_node parameter: source, tracking, simulated camera and these."""
-
-    calibration_file: str = setting('', 'calibration YAML written by camera_calibrate; empty '
-                                    'with source sim = the simulated camera\'s exact model',
-                                    read_only=True)
-    frame_id: str = setting(names.BASE_FRAME, 'frame of the published tip, backbone and '
-                            'tip error',
-                            read_only=True)
-    publish_debug_image: bool = setting(False, 'publish the annotated JPEG debug image (walk '
-                                        'green, bridged yellow, tip a white cross, state text)')
-    debug_image_rate_hz: float = setting(5.0, 'most debug images per second', low=0.1,
-                                         high=120.0)
-    debug_jpeg_quality: int = setting(80, 'JPEG quality of the debug image', low=10, high=100)
-    prediction_timeout_s: float = setting(0.5, 'a model/tip older than this is not compared',
-                                          low=0.0, high=60.0)
-    no_frame_timeout_s: float = setting(2.0, 'diagnostics ERROR after this long without a '
-                                        'frame [s]', low=0.1, high=600.0)
-    publish_camera_transform: bool = setting(
-        True, 'publish scan_base -> scan_camera_optical on /tf_static from the calibration '
-        '(needs its intrinsics, and tf2_msgs)', read_only=True)
 
 
 TRACKER_FIELDS = tuple(f.name for f, _ in field_info(TrackerConfig))
@@ -372,10 +347,19 @@ class CameraNode(Node):
                   'tracking_ms_mean': f'{1000 * float(np.mean(times)) if times else 0.0:.2f}'}
         if self.problem:
             return diag.status(name, diag.ERROR, self.problem, values=values)
+        others = self.count_publishers(names.CAMERA_TIP) - 1
+        if others > 0:
+            # two camera nodes on one topic: a subscriber would take their tips as one track
+            values['other_tip_publishers'] = others
+            return diag.status(name, diag.WARN, f'{others} other node(s) publish '
+                               f'{names.CAMERA_TIP}: their tips mix with these', values=values)
         res = self.result
         if res is None:
             return diag.status(name, diag.WARN, 'no frame tracked yet', values=values)
         values['state'] = res.state
+        values['confidence'] = f'{res.confidence:.2f}'
+        if res.factors:
+            values['confidence_limited_by'] = min(res.factors, key=res.factors.get)
         if res.ok:
             values.update(tip_x_m=f'{res.tip_m[0]:.5f}', tip_z_m=f'{res.tip_m[2]:.5f}',
                           marker=res.used_marker, bridged_m=f'{res.bridged_m:.4f}')
