@@ -122,6 +122,31 @@ def rig(ros_context, tmp_path):
             n.destroy_node()
 
 
+def strict_json(text: str):
+    """json.loads that refuses NaN and Infinity, as strict parsers (JavaScript, Go) do."""
+    def refuse(constant):
+        raise ValueError(f'not JSON: {constant}')
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_status_is_strict_json_with_null_eta_when_unknown(rig, ros_context):
+    node, _plant, probe, _status = rig()
+    raw = []
+    probe.create_subscription(String, names.EXPERIMENT_STATUS, lambda m: raw.append(m.data), 10)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not raw:
+        time.sleep(0.02)
+    assert raw, 'no experiment/status message'
+    idle = strict_json(raw[-1])
+    assert idle['state'] == 'idle' and idle['eta_s'] is None
+    # a failed run (no time left to estimate) is strict JSON too
+    from scan_ros.experiments.runner import Progress
+    failed = Progress('free_bending', 3, 49, float('nan'), 'failed', message='x').as_dict()
+    assert strict_json(json.dumps(failed))['eta_s'] is None
+    assert strict_json(json.dumps(Progress('p', 1, 2, 12.34, 'running').as_dict()))['eta_s'] \
+        == 12.3
+
+
 def _call(probe, srv_type, name, request, timeout=10.0):
     client = probe.create_client(srv_type, name)
     assert client.wait_for_service(timeout_sec=5)

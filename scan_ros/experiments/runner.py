@@ -107,8 +107,10 @@ class Progress:
     message: str = ''
 
     def as_dict(self) -> dict[str, Any]:
+        """The status as strict JSON values (an unknown time left is None, never NaN)."""
+        eta = round(self.eta_s, 1) if math.isfinite(self.eta_s) else None
         return {'protocol': self.protocol, 'step': self.step, 'steps': self.steps,
-                'eta_s': round(self.eta_s, 1), 'state': self.state, 'label': self.label,
+                'eta_s': eta, 'state': self.state, 'label': self.label,
                 'message': self.message}
 
     def line(self) -> str:

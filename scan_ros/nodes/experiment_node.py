@@ -297,7 +297,7 @@ class ExperimentNode(Node):
         payload = self._progress.as_dict()
         payload['run'] = str(self.last_run_dir or '')
         try:
-            self._status_pub.publish(String(data=json.dumps(payload)))
+            self._status_pub.publish(String(data=json.dumps(payload, allow_nan=False)))
         except Exception:  # noqa: BLE001 - context going down
             pass
 
@@ -335,8 +335,10 @@ class ExperimentNode(Node):
             level, text = diag.WARN, f'{self.unsettled_steps} steps did not settle'
         else:
             level, text = diag.OK, p.state if not self.running else p.line()
+        eta = p.as_dict()['eta_s']
         self._diag.publish([diag.status(self._diag.name('protocol'), level, text, values={
-            'state': p.state, 'step': p.step, 'steps': p.steps, 'eta_s': round(p.eta_s, 1),
+            'state': p.state, 'step': p.step, 'steps': p.steps,
+            'eta_s': 'unknown' if eta is None else eta,
             'run': str(self.last_run_dir or '')})])
 
     # -- shutdown ---------------------------------------------------------------------------
