@@ -111,12 +111,21 @@ def from_mapping(cls: type[T], values: Mapping[str, Any], source: str = '') -> T
 
 
 def read_yaml(path: str | os.PathLike) -> Any:
-    """Read a YAML file; a missing or malformed file raises :class:`ConfigError`."""
+    """Read a YAML file; any OS, decoding or YAML error raises a one-line :class:`ConfigError`."""
     try:
         with open(path, encoding='utf-8') as stream:
             return yaml.safe_load(stream)
     except FileNotFoundError:
         raise ConfigError(f'{path}: no such file') from None
+    except IsADirectoryError:
+        raise ConfigError(f'{path}: is a directory, not a YAML file') from None
+    except OSError as exc:
+        raise ConfigError(f'{path}: cannot read ({exc.strerror or type(exc).__name__})') from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f'{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at '
+                          f'offset {exc.start})') from None
+    except ValueError as exc:      # e.g. a path with a NUL byte
+        raise ConfigError(f'{path!r}: not a usable path ({exc})') from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f' line {mark.line + 1}' if mark is not None else ''

@@ -1,6 +1,7 @@
 """model_node end to end in-process: tensions in, shape and diagnostics out."""
 
 import math
+import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -16,6 +17,7 @@ from visualization_msgs.msg import MarkerArray
 
 from scan_ros import names
 from scan_ros.config import config_path
+from scan_ros.model import ScanModel
 from scan_ros.nodes.model_node import ModelNode
 
 
@@ -108,4 +110,54 @@ def test_parameters_have_ranges(ros_context):
     assert desc.floating_point_range and desc.floating_point_range[0].to_value == 1.0
     result = node.set_parameters([Parameter('strain_warn_fraction', value=3.0)])[0]
     assert not result.successful
+    node.destroy_node()
+
+
+def tension_msg(a, b=0.0):
+    return JointState(name=list(names.CABLE_NAMES), effort=[a, b])
+
+
+def test_solves_on_arrival_not_on_a_timer(ros_context, spin):
+    """The sample's own callback solves and publishes the tip (no timer in between)."""
+    node, probe, ex = make(ros_context)
+    assert spin(ex, lambda: node.count_subscribers(names.MODEL_TIP) > 0 and
+                probe.count_publishers(names.TENSION) > 0, 3.0)
+    node._on_tension(tension_msg(3.0))          # as the executor would call it
+    assert node.solves == 1 and node._shape is not None
+    assert node._shape.bending_angle_rad > 1.0
+    node.destroy_node()
+
+
+def test_max_rate_holds_samples_and_solves_the_newest_later(ros_context, spin):
+    node, probe, ex = make(ros_context, [Parameter('max_rate_hz', value=1.0)])
+    assert spin(ex, lambda: node.count_subscribers(names.MODEL_TIP) > 0, 3.0)
+    node._on_tension(tension_msg(1.0))
+    assert node.solves == 1
+    node._on_tension(tension_msg(2.0))          # within the 1 s interval: held ...
+    node._on_tension(tension_msg(3.0))          # ... and replaced by the newer one
+    assert node.solves == 1 and node.held == 2
+    # the held sample is not lost: solved once the interval is over, the newest one
+    assert spin(ex, lambda: node.solves == 2, 10.0)
+    newest = ScanModel(node.model.params).solve(3.0)
+    assert node._shape.bending_angle_rad == pytest.approx(newest.bending_angle_rad, abs=1e-5)
+    ex.spin_once(timeout_sec=1.5)
+    assert node.solves == 2                      # nothing else was pending
+    node.destroy_node()
+
+
+def test_samples_queued_during_a_solve_are_replaced_by_the_newest(ros_context, spin):
+    """Keep-last-1: a burst that arrives while the node is busy is one solve of the last."""
+    node, probe, ex = make(ros_context)
+    assert spin(ex, lambda: node.count_publishers(names.MODEL_TIP) > 0 and
+                probe.count_publishers(names.TENSION) > 0 and
+                node.count_publishers(names.TENSION) > 0, 3.0)
+    assert spin(ex, lambda: probe.count_subscribers(names.TENSION) > 0, 3.0)
+    for value in (1.0, 1.5, 2.0, 2.5, 3.0):     # the executor is not spinning: node busy
+        probe.send(value)
+    time.sleep(0.5)                              # all delivered to the reader's history
+    assert spin(ex, lambda: node.solves >= 1, 5.0)
+    for _ in range(20):
+        ex.spin_once(timeout_sec=0.02)
+    assert node.solves == 1 and node.held == 0  # one sample taken: no older one queued
+    assert node._tensions['cable_a'] == 3.0
     node.destroy_node()

@@ -1,14 +1,28 @@
-"""Fit the model's Young's modulus and knot friction (optionally the cable radius) to data.
+"""Fit the model's Young's modulus, knot friction and cable radius to measurements.
 
 The paper (Sec. III-B) identifies E and mu by minimising the total tip error over the
 free-bending experiment with SQP (MATLAB fmincon). Here the same problem is a bounded
-nonlinear least-squares fit (scipy.optimize.least_squares, trust-region reflective) of the
-tip positions in the bending plane; each evaluation solves the samples in order, each
-warm-started from the previous one.
+nonlinear least-squares fit (scipy.optimize.least_squares, trust-region reflective); each
+evaluation solves the samples in order, each warm-started from the previous one.
+
+Samples may mix the paper's two experiments: free bending (cable tensions) and the
+stiffness test (a lateral tip force ``tip_force_x_n``, constant in direction, with or without
+tension). Each sample measures one or more of
+
+* the tip in the bending plane (``tip_x_m``, ``tip_z_m``: the camera's tracked tip);
+* the bending angle (``bending_angle_rad``: e.g. the paper's 172 deg at 7 N);
+* the tip displacement (``tip_displacement_m``): the in-plane distance of the tip from where
+  it is under the same tensions without the tip force. This is how the paper reports the
+  stiffness test (Sec. III-C, see :mod:`scan_ros.model`).
+
+Residuals share one scale, millimetres: tip and displacement errors as they are, an angle
+error as the arc it sweeps along the flexible length (1 deg is 0.66 mm at 38 mm).
 
 Samples carry the direction the cable was moving (``sliding`` +1 pulled, -1 released): the
 knot friction changes sign between loading and unloading, which is what makes mu
 identifiable. When a CSV has no such column it is inferred from the tension sequence.
+A fit whose samples do not determine every fitted parameter (e.g. one bending angle for
+both friction and radius) says which combination is left free (``CalibrationResult.free``).
 """
 
 from __future__ import annotations
@@ -16,6 +30,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,13 +46,32 @@ class CalibrationError(ValueError):
 
 @dataclass
 class Sample:
-    """One measurement: cable tensions [N] and the tip in the bending plane [m]."""
+    """One measurement: the loads [N] and what was measured (None = not measured)."""
 
     tension_a_n: float
     tension_b_n: float
-    tip_x_m: float
-    tip_z_m: float
-    sliding: float = 1.0
+    tip_x_m: float | None                 # tip in the bending plane
+    tip_z_m: float | None
+    sliding: float = 1.0                  # +1 cables pulled, -1 released
+    tip_force_x_n: float = 0.0            # lateral tip force (+x, constant direction)
+    bending_angle_rad: float | None = None
+    tip_displacement_m: float | None = None   # from the same tensions' tip without the force
+    where: str = ''                       # for messages, e.g. 'data.csv line 4'
+
+    @property
+    def has_tip(self) -> bool:
+        return self.tip_x_m is not None and self.tip_z_m is not None
+
+
+# fitted parameter name -> (ManipulatorParameters field, factor SI -> fit units, CLI alias)
+FIT_PARAMETERS = {
+    'youngs_modulus': ('youngs_modulus_pa', 1e-9, 'modulus'),
+    'friction': ('friction_coefficient', 1.0, 'friction'),
+    'cable_radius': ('cable_radius_m', 1e3, 'radius'),
+}
+DEFAULT_BOUNDS = {'youngs_modulus': (10e9, 150e9), 'friction': (0.0, 0.5),
+                  'cable_radius': (0.5e-3, 2.5e-3)}
+FAILED_RESIDUAL_MM = 1e3       # a sample the model cannot solve with trial parameters
 
 
 @dataclass
@@ -45,34 +79,52 @@ class CalibrationResult:
     youngs_modulus_pa: float
     friction_coefficient: float
     cable_radius_m: float
-    tip_errors_m: np.ndarray                 # per sample, after the fit
-    initial_tip_errors_m: np.ndarray         # per sample, with the starting parameters
+    tip_errors_m: np.ndarray                 # samples with a tip, after the fit
+    initial_tip_errors_m: np.ndarray         # the same with the starting parameters
     evaluations: int
     success: bool
     message: str
     params: ManipulatorParameters = field(repr=False)
+    angle_errors_rad: np.ndarray = field(default_factory=lambda: np.empty(0))
+    displacement_errors_m: np.ndarray = field(default_factory=lambda: np.empty(0))
+    predicted: np.ndarray = field(default_factory=lambda: np.empty((0, 5)))  # PREDICTED cols
+    fitted: tuple[str, ...] = ('youngs_modulus', 'friction')
+    free: tuple[str, ...] = ()     # fitted parameters the samples do not determine
 
     @property
     def mean_tip_error_m(self) -> float:
-        return float(np.mean(self.tip_errors_m))
+        return float(np.mean(self.tip_errors_m)) if self.tip_errors_m.size else math.nan
 
     @property
     def std_tip_error_m(self) -> float:
-        return float(np.std(self.tip_errors_m))
+        return float(np.std(self.tip_errors_m)) if self.tip_errors_m.size else math.nan
 
     def summary(self) -> dict:
+        """JSON-ready figures (None where a kind of sample is absent; never NaN)."""
+        def stat(values: np.ndarray, how) -> float | None:
+            return float(how(values)) if values.size else None
+
         return {
             'youngs_modulus_pa': self.youngs_modulus_pa,
             'friction_coefficient': self.friction_coefficient,
             'cable_radius_m': self.cable_radius_m,
-            'mean_tip_error_m': self.mean_tip_error_m,
-            'std_tip_error_m': self.std_tip_error_m,
-            'max_tip_error_m': float(np.max(self.tip_errors_m)),
-            'initial_mean_tip_error_m': float(np.mean(self.initial_tip_errors_m)),
-            'samples': int(self.tip_errors_m.size),
+            'fitted': list(self.fitted),
+            'free': list(self.free),
+            'mean_tip_error_m': stat(self.tip_errors_m, np.mean),
+            'std_tip_error_m': stat(self.tip_errors_m, np.std),
+            'max_tip_error_m': stat(self.tip_errors_m, np.max),
+            'initial_mean_tip_error_m': stat(self.initial_tip_errors_m, np.mean),
+            'max_angle_error_rad': stat(self.angle_errors_rad, np.max),
+            'max_displacement_error_m': stat(self.displacement_errors_m, np.max),
+            'samples': int(self.predicted.shape[0]),
+            'predicted': [dict(zip(PREDICTED, (float(v) for v in row), strict=True))
+                          for row in self.predicted],
             'evaluations': self.evaluations,
             'success': self.success,
         }
+
+
+PREDICTED = ('tip_x_m', 'tip_z_m', 'bending_angle_rad', 'tip_displacement_m', 'peak_strain')
 
 
 def paper_protocol(max_n: float = 4.0, step_n: float = 0.5, cycles: int = 3
@@ -111,99 +163,279 @@ def infer_sliding(tensions: list[float]) -> list[float]:
     return out
 
 
-def predict_tips(params: ManipulatorParameters, samples: list[Sample]) -> np.ndarray:
-    """(N, 2) predicted tip (x, z) for each sample, solved in order with warm starts."""
-    model = ScanModel(params)
-    tips = np.empty((len(samples), 2))
+def predict_samples(params: ManipulatorParameters | ScanModel, samples: list[Sample]
+                    ) -> np.ndarray:
+    """(N, 5) predictions per sample (columns :data:`PREDICTED`), solved in order.
+
+    Each solve is warm-started from the previous one; ``tip_displacement_m`` is measured from
+    the tip under the same tensions without the tip force (solved once per tension case).
+    """
+    model = params if isinstance(params, ScanModel) else ScanModel(params)
+    out = np.full((len(samples), len(PREDICTED)), np.nan)
+    references: dict[tuple, np.ndarray] = {}
     shape = None
     for i, s in enumerate(samples):
-        shape = model.solve(s.tension_a_n, s.tension_b_n, sliding=s.sliding, initial=shape)
-        tips[i] = shape.tip_position_m[[0, 2]]
-    return tips
+        shape = model.solve(s.tension_a_n, s.tension_b_n, tip_force_n=(s.tip_force_x_n, 0, 0),
+                            sliding=s.sliding, initial=shape)
+        tip = shape.tip_position_m[[0, 2]]
+        out[i, :3] = tip[0], tip[1], shape.bending_angle_rad
+        out[i, 4] = shape.max_peak_strain
+        if s.tip_displacement_m is not None:
+            key = (s.tension_a_n, s.tension_b_n, s.sliding)
+            if key not in references:
+                references[key] = model.solve(s.tension_a_n, s.tension_b_n, sliding=s.sliding,
+                                              initial=shape).tip_position_m[[0, 2]]
+            out[i, 3] = float(np.hypot(*(tip - references[key])))
+    return out
+
+
+def predict_tips(params: ManipulatorParameters, samples: list[Sample]) -> np.ndarray:
+    """(N, 2) predicted tip (x, z) for each sample, solved in order with warm starts."""
+    return predict_samples(params, samples)[:, :2]
+
+
+def _residuals_mm(predicted: np.ndarray, samples: list[Sample], arc_m: float) -> np.ndarray:
+    """Every measured quantity's error in mm (an angle as its arc along ``arc_m``)."""
+    out = []
+    for p, s in zip(predicted, samples, strict=True):
+        if s.has_tip:
+            out += [(p[0] - s.tip_x_m) * 1e3, (p[1] - s.tip_z_m) * 1e3]
+        if s.bending_angle_rad is not None:
+            out.append((p[2] - s.bending_angle_rad) * arc_m * 1e3)
+        if s.tip_displacement_m is not None:
+            out.append((p[3] - s.tip_displacement_m) * 1e3)
+    return np.array(out)
+
+
+def _errors(predicted: np.ndarray, samples: list[Sample]) -> tuple[np.ndarray, ...]:
+    tip = [math.hypot(p[0] - s.tip_x_m, p[1] - s.tip_z_m)
+           for p, s in zip(predicted, samples, strict=True) if s.has_tip]
+    angle = [abs(p[2] - s.bending_angle_rad) for p, s in zip(predicted, samples, strict=True)
+             if s.bending_angle_rad is not None]
+    disp = [abs(p[3] - s.tip_displacement_m) for p, s in zip(predicted, samples, strict=True)
+            if s.tip_displacement_m is not None]
+    return np.array(tip), np.array(angle), np.array(disp)
+
+
+def check_samples(samples: Sequence[Sample], params: ManipulatorParameters) -> None:
+    """Refuse samples the manipulator cannot have produced (usually a unit mistake).
+
+    A tip farther from the base's top than the flexible length (+10 % for the camera's
+    calibration) is out of reach, e.g. millimetres written as metres; an angle beyond a full
+    turn is degrees written as radians; a displacement beyond twice the flexible length
+    cannot happen; ``sliding`` is +1 or -1.
+    """
+    length = params.flexible_length_m
+    reach = 1.1 * length
+    for i, s in enumerate(samples):
+        where = s.where or f'sample {i + 1}'
+        if s.sliding not in (1.0, -1.0):
+            raise CalibrationError(f'{where}: sliding must be +1 (pulled) or -1 (released), '
+                                   f'got {s.sliding:g}')
+        if s.has_tip:
+            distance = math.hypot(s.tip_x_m, s.tip_z_m - params.base_height_m)
+            if distance > reach:
+                raise CalibrationError(
+                    f'{where}: tip ({s.tip_x_m:g}, {s.tip_z_m:g}) m is {distance * 1e3:.4g} mm '
+                    f'from the base, beyond the manipulator\'s reach of {length * 1e3:.1f} mm '
+                    '(tips must be in metres)')
+        if s.bending_angle_rad is not None and abs(s.bending_angle_rad) > 2 * math.pi:
+            raise CalibrationError(f'{where}: bending_angle_rad = {s.bending_angle_rad:g} is '
+                                   'beyond a full turn (angles must be in radians)')
+        if s.tip_displacement_m is not None and not 0 <= s.tip_displacement_m <= 2 * reach:
+            raise CalibrationError(
+                f'{where}: tip_displacement_m = {s.tip_displacement_m:g} is outside 0 to '
+                f'{2 * length * 1e3:.0f} mm, what the manipulator can reach (metres?)')
+
+
+def _fit_names(fit: Sequence[str], fit_radius: bool) -> tuple[str, ...]:
+    names = list(dict.fromkeys(fit))
+    if fit_radius and 'cable_radius' not in names:
+        names.append('cable_radius')
+    unknown = [n for n in names if n not in FIT_PARAMETERS]
+    if unknown or not names:
+        raise CalibrationError(f'cannot fit {", ".join(unknown) or "nothing"}: choose from '
+                               f'{", ".join(FIT_PARAMETERS)}')
+    return tuple(names)
+
+
+def _free_directions(jac: np.ndarray, names: tuple[str, ...], x: np.ndarray) -> tuple[str, ...]:
+    """Fitted parameters along a direction the residuals hardly change (not determined).
+
+    The Jacobian per relative change of each parameter is compared by its singular values:
+    a direction 1e-4 times less sensitive than the best one is taken as free.
+    """
+    scaled = jac * np.where(x != 0, np.abs(x), 1.0)[None, :]
+    if scaled.shape[0] < scaled.shape[1]:
+        scaled = np.vstack([scaled, np.zeros((scaled.shape[1] - scaled.shape[0],
+                                              scaled.shape[1]))])
+    _, sv, vt = np.linalg.svd(scaled, full_matrices=False)
+    if sv[0] == 0:
+        return names
+    free = set()
+    for value, vector in zip(sv, vt, strict=True):
+        if value < 1e-4 * sv[0]:
+            free.update(n for n, c in zip(names, vector, strict=True) if abs(c) > 0.1)
+    return tuple(n for n in names if n in free)
 
 
 def calibrate(samples: list[Sample], params: ManipulatorParameters, fit_radius: bool = False,
-              modulus_bounds_pa: tuple[float, float] = (10e9, 120e9),
-              friction_bounds: tuple[float, float] = (0.0, 0.5),
-              radius_bounds_m: tuple[float, float] = (0.5e-3, 2.5e-3)) -> CalibrationResult:
-    """Bounded least-squares fit of E and mu (and r) to the samples' tip positions."""
-    if len(samples) < 3:
-        raise CalibrationError(f'calibration needs at least 3 samples, got {len(samples)}')
-    measured = np.array([[s.tip_x_m, s.tip_z_m] for s in samples])
-    x0 = [params.youngs_modulus_pa / 1e9, params.friction_coefficient]
-    lo = [modulus_bounds_pa[0] / 1e9, friction_bounds[0]]
-    hi = [modulus_bounds_pa[1] / 1e9, friction_bounds[1]]
-    if fit_radius:
-        x0.append(params.cable_radius_m * 1e3)
-        lo.append(radius_bounds_m[0] * 1e3)
-        hi.append(radius_bounds_m[1] * 1e3)
-    x0 = np.clip(x0, lo, hi)
+              modulus_bounds_pa: tuple[float, float] = DEFAULT_BOUNDS['youngs_modulus'],
+              friction_bounds: tuple[float, float] = DEFAULT_BOUNDS['friction'],
+              radius_bounds_m: tuple[float, float] = DEFAULT_BOUNDS['cable_radius'],
+              fit: Sequence[str] = ('youngs_modulus', 'friction')) -> CalibrationResult:
+    """Bounded least-squares fit of the ``fit`` parameters (E, mu, r) to the samples.
+
+    ``fit`` names from :data:`FIT_PARAMETERS`; ``fit_radius`` adds the cable radius.
+    """
+    names = _fit_names(fit, fit_radius)
+    check_samples(samples, params)
+    measured_count = sum(2 * s.has_tip + (s.bending_angle_rad is not None)
+                         + (s.tip_displacement_m is not None) for s in samples)
+    if len(samples) < 1 or measured_count < len(names):
+        raise CalibrationError(f'fitting {len(names)} parameters needs at least as many '
+                               f'measured values, got {measured_count}')
+    bounds = {'youngs_modulus': modulus_bounds_pa, 'friction': friction_bounds,
+              'cable_radius': radius_bounds_m}
+    fields = [FIT_PARAMETERS[n][0] for n in names]
+    factors = np.array([FIT_PARAMETERS[n][1] for n in names])
+    lo = np.array([bounds[n][0] for n in names]) * factors
+    hi = np.array([bounds[n][1] for n in names]) * factors
+    x0 = np.clip([getattr(params, f) for f in fields] * factors, lo, hi)
+    arc = params.flexible_length_m
     evaluations = 0
 
     def with_x(x: np.ndarray) -> ManipulatorParameters:
-        changes = {'youngs_modulus_pa': float(x[0]) * 1e9, 'friction_coefficient': float(x[1])}
-        if fit_radius:
-            changes['cable_radius_m'] = float(x[2]) * 1e-3
-        return params.replace(**changes)
+        return params.replace(**{f: float(v) / k
+                                 for f, v, k in zip(fields, x, factors, strict=True)})
 
     def residuals(x: np.ndarray) -> np.ndarray:
         nonlocal evaluations
         evaluations += 1
         try:
-            return (predict_tips(with_x(x), samples) - measured).reshape(-1) * 1e3  # mm
+            return _residuals_mm(predict_samples(with_x(x), samples), samples, arc)
         except SolveError:
-            return np.full(measured.size, 1e3)
+            return np.full(measured_count, FAILED_RESIDUAL_MM)
 
-    initial = np.linalg.norm(predict_tips(params, samples) - measured, axis=1)
-    fit = least_squares(residuals, x0, bounds=(lo, hi), x_scale='jac', diff_step=1e-4,
-                        xtol=1e-8, ftol=1e-10, max_nfev=200)
-    best = with_x(fit.x)
-    errors = np.linalg.norm(predict_tips(best, samples) - measured, axis=1)
+    try:
+        initial = predict_samples(params, samples)
+    except SolveError as exc:
+        raise CalibrationError(f'the starting parameters cannot solve a sample: {exc}') from None
+    fit_result = least_squares(residuals, x0, bounds=(lo, hi), x_scale='jac', diff_step=1e-4,
+                               xtol=1e-8, ftol=1e-10, max_nfev=200)
+    best = with_x(fit_result.x)
+    predicted = predict_samples(best, samples)
+    tip, angle, disp = _errors(predicted, samples)
     return CalibrationResult(
         youngs_modulus_pa=best.youngs_modulus_pa,
         friction_coefficient=best.friction_coefficient,
-        cable_radius_m=best.cable_radius_m, tip_errors_m=errors,
-        initial_tip_errors_m=initial, evaluations=evaluations, success=bool(fit.success),
-        message=str(fit.message), params=best)
+        cable_radius_m=best.cable_radius_m, tip_errors_m=tip,
+        initial_tip_errors_m=_errors(initial, samples)[0], evaluations=evaluations,
+        success=bool(fit_result.success), message=str(fit_result.message), params=best,
+        angle_errors_rad=angle, displacement_errors_m=disp, predicted=predicted,
+        fitted=names, free=_free_directions(fit_result.jac, names, fit_result.x))
 
 
-SAMPLE_COLUMNS = ('tension_a_n', 'tension_b_n', 'tip_x_m', 'tip_z_m', 'sliding')
+INPUT_COLUMNS = ('tension_a_n', 'tension_b_n', 'tip_force_x_n', 'sliding')
+MEASURED_COLUMNS = ('tip_x_m', 'tip_z_m', 'bending_angle_rad', 'tip_displacement_m')
+SAMPLE_COLUMNS = ('tension_a_n', 'tension_b_n', 'tip_x_m', 'tip_z_m', 'sliding',
+                  'tip_force_x_n', 'bending_angle_rad', 'tip_displacement_m')
+
+
+def _number(text: str | None, column: str, where: str) -> float:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise CalibrationError(f'{where}: {column} is not a number ({text!r})') from None
+    if not math.isfinite(value):
+        raise CalibrationError(f'{where}: {column} is not a finite number ({text!r})')
+    return value
+
+
+def _sample_row(row: dict, header: list[str], where: str) -> dict:
+    """The numbers of one CSV row; every input cell must hold one, measurements may be empty."""
+    if None in row:
+        raise CalibrationError(f'{where}: more cells than the header\'s {len(header)} columns')
+    short = [k for k in header if row.get(k) is None]
+    if short:
+        raise CalibrationError(f'{where}: {len(header) - len(short)} cells, the header has '
+                               f'{len(header)} (missing {", ".join(short)})')
+    got: dict[str, float] = {}
+    for column in header:
+        text = row[column].strip()
+        if column in INPUT_COLUMNS and not text:
+            raise CalibrationError(f'{where}: {column} is empty')
+        if text:
+            got[column] = _number(text, column, where)
+    if ('tip_x_m' in got) != ('tip_z_m' in got):
+        missing = 'tip_z_m' if 'tip_x_m' in got else 'tip_x_m'
+        raise CalibrationError(f'{where}: {missing} is empty (a tip needs both tip_x_m and '
+                               'tip_z_m)')
+    if not any(k in got for k in MEASURED_COLUMNS):
+        raise CalibrationError(f'{where}: nothing measured (empty '
+                               f'{", ".join(k for k in MEASURED_COLUMNS if k in header)})')
+    if got['tension_a_n'] < 0 or got.get('tension_b_n', 0.0) < 0:
+        raise CalibrationError(f'{where}: negative tension')
+    return got
 
 
 def read_samples_csv(path: str | os.PathLike) -> list[Sample]:
-    """Samples from a CSV with a header: tension_a_n, tip_x_m, tip_z_m [, tension_b_n, sliding]."""
+    """Samples from a CSV with a header (columns: :data:`SAMPLE_COLUMNS`).
+
+    Required: ``tension_a_n`` and at least one measurement column (``tip_x_m`` with
+    ``tip_z_m``, ``bending_angle_rad``, ``tip_displacement_m``). A row leaves empty the
+    measurements it does not have; every other cell holds a finite number. Unknown columns
+    are refused (a misspelt one would silently be ignored).
+    """
     try:
         with open(path, newline='', encoding='utf-8') as stream:
-            rows = list(csv.DictReader(stream))
+            reader = csv.DictReader(stream)
+            rows = list(reader)
+            header = [h.strip() for h in (reader.fieldnames or [])]
     except FileNotFoundError:
         raise CalibrationError(f'{path}: no such file') from None
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+    except IsADirectoryError:
+        raise CalibrationError(f'{path}: is a directory, not a CSV file') from None
+    except UnicodeDecodeError as exc:
+        raise CalibrationError(f'{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} '
+                               f'at offset {exc.start})') from None
+    except (OSError, csv.Error) as exc:
         raise CalibrationError(f'{path}: cannot read ({exc})') from None
     if not rows:
         raise CalibrationError(f'{path}: no samples')
-    header = set(rows[0])
-    missing = {'tension_a_n', 'tip_x_m', 'tip_z_m'} - header
-    if missing:
-        raise CalibrationError(f'{path}: missing column(s) {", ".join(sorted(missing))}')
+    unknown = [h for h in header if h not in SAMPLE_COLUMNS]
+    if unknown:
+        raise CalibrationError(f'{path}: unknown column(s) {", ".join(unknown)} (known: '
+                               f'{", ".join(SAMPLE_COLUMNS)})')
+    if 'tension_a_n' not in header:
+        raise CalibrationError(f'{path}: missing column tension_a_n')
+    if ('tip_x_m' in header) != ('tip_z_m' in header):
+        raise CalibrationError(f'{path}: missing column '
+                               f'{"tip_z_m" if "tip_x_m" in header else "tip_x_m"}')
+    if not any(k in header for k in MEASURED_COLUMNS):
+        raise CalibrationError(f'{path}: nothing measured: give tip_x_m and tip_z_m, '
+                               'bending_angle_rad or tip_displacement_m')
     values = []
     for line, row in enumerate(rows, start=2):
-        try:
-            got = {k: float(row[k]) for k in SAMPLE_COLUMNS if row.get(k) not in (None, '')}
-        except ValueError:
-            raise CalibrationError(f'{path}: line {line}: not a number') from None
-        if any(not math.isfinite(v) for v in got.values()):
-            raise CalibrationError(f'{path}: line {line}: not a finite number')
-        if got['tension_a_n'] < 0 or got.get('tension_b_n', 0.0) < 0:
-            raise CalibrationError(f'{path}: line {line}: negative tension')
-        values.append(got)
+        row = {(k.strip() if isinstance(k, str) else k): v for k, v in row.items()}
+        values.append(_sample_row(row, header, f'{path}: line {line}'))
     sliding = infer_sliding([v['tension_a_n'] - v.get('tension_b_n', 0.0) for v in values])
-    return [Sample(v['tension_a_n'], v.get('tension_b_n', 0.0), v['tip_x_m'], v['tip_z_m'],
-                   v.get('sliding', s)) for v, s in zip(values, sliding, strict=True)]
+    return [Sample(v['tension_a_n'], v.get('tension_b_n', 0.0), v.get('tip_x_m'),
+                   v.get('tip_z_m'), v.get('sliding', s), v.get('tip_force_x_n', 0.0),
+                   v.get('bending_angle_rad'), v.get('tip_displacement_m'),
+                   f'{path}: line {line}')
+            for line, (v, s) in enumerate(zip(values, sliding, strict=True), start=2)]
 
 
 def write_samples_csv(path: str | os.PathLike, samples: list[Sample]) -> None:
+    """Write samples in the format :func:`read_samples_csv` reads (empty = not measured)."""
+    def cell(value: float | None) -> str:
+        return '' if value is None else repr(float(value))
+
     with open(path, 'w', newline='', encoding='utf-8') as stream:
         writer = csv.writer(stream)
         writer.writerow(SAMPLE_COLUMNS)
         for s in samples:
-            writer.writerow([s.tension_a_n, s.tension_b_n, s.tip_x_m, s.tip_z_m, s.sliding])
+            writer.writerow([cell(s.tension_a_n), cell(s.tension_b_n), cell(s.tip_x_m),
+                             cell(s.tip_z_m), cell(s.sliding), cell(s.tip_force_x_n),
+                             cell(s.bending_angle_rad), cell(s.tip_displacement_m)])

@@ -71,6 +71,14 @@ class SolveError(RuntimeError):
     """The static solve did not converge (one-line message with the load case)."""
 
 
+@dataclass(frozen=True)
+class TensionSensitivity:
+    """How a solved shape changes with each cable's tension (at fixed tip load, friction)."""
+
+    angle_per_n: np.ndarray     # (cables,) d bending angle / d tension [rad/N]
+    tip_per_n: np.ndarray       # (cables, 3) d tip position (x, y, z) / d tension [m/N]
+
+
 class _Inverse:
     """LU factors of a Jacobian, for Newton and chord steps."""
 
@@ -169,8 +177,14 @@ class ScanModel:
         if isinstance(sliding, (int, float)):
             slide = (float(sliding),) * cables
         else:
-            slide = tuple(float(v) for v in np.broadcast_to(np.asarray(sliding, dtype=float),
-                                                            (cables,)))
+            try:
+                slide = tuple(float(v) for v in np.broadcast_to(
+                    np.asarray(sliding, dtype=float), (cables,)))
+            except (TypeError, ValueError):
+                slide = ()
+        if len(slide) != cables or any(v not in (1.0, -1.0) for v in slide):
+            raise SolveError(f'sliding must be +1 (pulled) or -1 (released) per cable, '
+                             f'got {sliding!r}')
         return Loads(tensions, slide, complex(fz, fx), moment, self._chain.friction(slide),
                      (fx, fy, fz))
 
@@ -216,13 +230,44 @@ class ScanModel:
         cable). ``initial``: a previous Shape to warm-start from (its pose and Jacobian).
         """
         loads = self._loads(tension_a_n, tension_b_n, tip_force_n, tip_moment_nm, sliding)
-        try:
-            return self._solve(loads, initial)
-        except SolveError as failure:
-            shape = self._continued(loads)
-            if shape is None:
-                raise failure from None
-            return shape
+        # absurd loads (1e308 N) overflow on the way to a SolveError: no numpy warnings
+        with np.errstate(all='ignore'):
+            try:
+                return self._solve(loads, initial)
+            except SolveError as failure:
+                shape = self._continued(loads)
+                if shape is None:
+                    raise failure from None
+                return shape
+
+    def tension_sensitivity(self, shape: Shape, exact: bool = True) -> TensionSensitivity:
+        """d(bending angle)/dT and d(tip)/dT of each cable at ``shape`` (a Shape of this model).
+
+        Implicit differentiation of the equilibrium: at a fixed pose the loads are linear in
+        the tensions, so dx/dT = -J^-1 dres/dT with the residual's Jacobian J; the tip moves
+        with every link shift along its joint's base frame and turns about each link centre
+        with its joint angle. ``exact``: J at the shape itself (else the LU the solver kept
+        for warm starts, computed within ``refactor_drift_rad`` of it: a few % off).
+        """
+        state = getattr(shape, 'solver_state', None)
+        if not (isinstance(state, _State) and state.token is self._token):
+            raise SolveError('tension_sensitivity needs a Shape solved by this model')
+        ev = state.ev
+        n = self.n
+        inverse = (_Inverse(self._jacobian(ev), ev.x[2 * n:]) if exact else state.inverse)
+        cables = self._chain.n_cables
+        angle = np.empty(cables)
+        tip = np.zeros((cables, 3))
+        arm = ev.origin[-1] - ev.centre                 # tip - link centre, per joint
+        for q in range(cables):
+            unit = np.zeros_like(ev.u)
+            unit[q] = -ev.segu[q] * ev.u[q]             # chord forces per newton on cable q
+            dx = inverse.step(self._chain.local_loads(ev, unit))
+            dtheta = dx[2 * n:]
+            dtip = np.sum(ev.z[:-1] * dx[:2 * n].view(complex)) + 1j * np.sum(arm * dtheta)
+            angle[q] = float(np.sum(dtheta))
+            tip[q, 0], tip[q, 2] = dtip.imag, dtip.real
+        return TensionSensitivity(angle, tip)
 
     def _continued(self, loads: Loads) -> Shape | None:
         """The equilibrium reached by loading proportionally from the unloaded straight shape.

@@ -1,9 +1,15 @@
 """model_node: the static model fed by the measured cable tensions; publishes the shape.
 
-For every new tension sample (at most ``max_rate_hz``) it solves the model, warm-started
-from the previous solution, and publishes the predicted joint frames, backbone, markers,
-tip, joint angles and peak strain. A failed solve is reported at ERROR on /diagnostics and
-the node keeps running; predicted strain near the limit is WARN, past it ERROR.
+It solves the model when a tension sample (or a tip wrench) arrives, warm-started from the
+previous solution, and publishes the predicted tip first, then the joint frames, backbone,
+markers, joint angles and peak strain. A failed solve is reported at ERROR on /diagnostics
+and the node keeps running; predicted strain near the limit is WARN, past it ERROR.
+
+Latency: there is no solve timer (a 200 Hz one added 2.5 ms on average). The tension
+subscription keeps only the newest sample (depth 1), so samples that arrive while a solve
+runs are replaced by the latest one. ``max_rate_hz`` only drops samples: one that arrives
+sooner than 1/max_rate_hz after the last solve started is held, replaced by any newer one,
+and the held one is solved when the interval is over, so the last tension is never lost.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Point, PointStamped, Pose, PoseArray, PoseStamped, WrenchStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
@@ -43,8 +49,10 @@ class ModelNodeConfig:
     frame_id: str = setting(names.BASE_FRAME, 'frame of every output', read_only=True)
     strain_warn_fraction: float = setting(0.8, 'WARN when the peak strain passes this fraction '
                                           'of the limit', low=0.0, high=1.0)
-    max_rate_hz: float = setting(200.0, 'solve at most this often; newer samples replace older',
-                                 low=1.0, high=2000.0, read_only=True)
+    max_rate_hz: float = setting(200.0, 'solve at most this often: a sample sooner after the '
+                                 'last solve waits for the interval (a newer one replaces it); '
+                                 'never delays a sample that is due', low=1.0, high=2000.0,
+                                 read_only=True)
     sliding_deadband_n: float = setting(0.02, 'tension change that flips the friction direction '
                                         '(pulling vs releasing)', low=0.0, high=1.0)
 
@@ -88,11 +96,17 @@ class ModelNode(Node):
         self._shape: Shape | None = None
         self.solves = 0
         self.failures = 0
+        self.held = 0            # samples held back by max_rate_hz (solved later or replaced)
         self.last_error = ''
         self.last_solve_ms = 0.0
+        self._interval_s = 1.0 / self.config.max_rate_hz
+        self._last_start = -math.inf
 
-        self.create_subscription(JointState, names.TENSION, self._on_tension,
-                                 qos_profile_sensor_data)
+        # sensor data, but only the newest sample: one that arrives during a solve replaces
+        # the older ones still queued
+        newest_only = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                 reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.create_subscription(JointState, names.TENSION, self._on_tension, newest_only)
         self.create_subscription(WrenchStamped, names.MODEL_TIP_WRENCH, self._on_wrench, 10)
         self.pub_tip = self.create_publisher(PointStamped, names.MODEL_TIP, 10)
         self.pub_frames = self.create_publisher(PoseArray, names.MODEL_FRAMES, 10)
@@ -101,7 +115,9 @@ class ModelNode(Node):
         self.pub_angles = self.create_publisher(JointState, names.MODEL_JOINT_ANGLES, 10)
         self.pub_strain = self.create_publisher(Float64MultiArray, names.MODEL_STRAIN, 10)
         self.diagnostics = diag.DiagnosticsPublisher(self)
-        self.create_timer(1.0 / self.config.max_rate_hz, self._solve_pending)
+        # solves a held sample once max_rate_hz allows; armed only while one is held
+        self._catch_up = self.create_timer(self._interval_s, self._on_catch_up)
+        self._catch_up.cancel()
         self.create_timer(1.0, self._publish_diagnostics)
 
     # ------------------------------------------------------------------ inputs
@@ -122,20 +138,37 @@ class ModelNode(Node):
                 self._sliding[name] = 1.0 if change > 0 else -1.0
             self._tensions[name] = value
         self._stamp = msg.header.stamp
-        self._pending = True
+        self._request_solve()
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         f = msg.wrench.force
         self._tip_force = (f.x, f.y, f.z)
         self._tip_moment = msg.wrench.torque.y
-        self._pending = True
+        self._request_solve()
 
     # ------------------------------------------------------------------ solve
+    def _request_solve(self) -> None:
+        """Solve now, or hold the sample until max_rate_hz allows (see module docs)."""
+        self._pending = True
+        wait = self._last_start + self._interval_s - time.monotonic()
+        if wait <= 0.0:
+            self._solve_pending()
+            return
+        self.held += 1
+        if self._catch_up.is_canceled():
+            self._catch_up.timer_period_ns = max(1, int(wait * 1e9))
+            self._catch_up.reset()
+
+    def _on_catch_up(self) -> None:
+        self._catch_up.cancel()
+        self._solve_pending()
+
     def _solve_pending(self) -> None:
         if not self._pending:
             return
         self._pending = False
         a, b = (self._tensions[n] for n in names.CABLE_NAMES)
+        self._last_start = time.monotonic()
         start = time.perf_counter()
         try:
             shape = self.model.solve(
@@ -157,11 +190,11 @@ class ModelNode(Node):
     def publish_shape(self, shape: Shape) -> None:
         stamp = self._stamp if self._stamp is not None else self.get_clock().now().to_msg()
         frame = self.config.frame_id
-        poses = [frame_pose(f) for f in shape.frames]
-        tip = PointStamped()
+        tip = PointStamped()              # first: the tip is what a control loop waits for
         tip.header.stamp, tip.header.frame_id = stamp, frame
         tip.point.x, tip.point.y, tip.point.z = (float(v) for v in shape.tip_position_m)
         self.pub_tip.publish(tip)
+        poses = [frame_pose(f) for f in shape.frames]
         frames = PoseArray(poses=poses)
         frames.header.stamp, frames.header.frame_id = stamp, frame
         self.pub_frames.publish(frames)
@@ -204,7 +237,7 @@ class ModelNode(Node):
     # ------------------------------------------------------------------ health
     def health(self) -> DiagnosticStatus:
         warn_at = self.get_parameter('strain_warn_fraction').value * self.strain_limit
-        values = {'solves': self.solves, 'failures': self.failures,
+        values = {'solves': self.solves, 'failures': self.failures, 'held': self.held,
                   'last_solve_ms': f'{self.last_solve_ms:.3f}',
                   'strain_limit': self.strain_limit}
         if self.last_error:
