@@ -61,7 +61,7 @@ def test_calibrate_csv(tmp_path):
 @pytest.mark.parametrize('args, message', [
     (('predict', '--tension', '-1'), '>= 0 N'),
     (('predict', '--tension', 'abc'), 'must be a number'),
-    (('predict', '--tension', '300'), 'did not converge'),
+    (('predict', '--tension', '1e6'), 'did not converge'),
     (('calibrate', '/nonexistent.csv'), 'no such file'),
     (('predict', '--params', '/nonexistent.yaml'), 'no such file'),
 ])
@@ -102,14 +102,14 @@ def one_line_error(proc, code, *fragments):
 
 # -- results beyond the strain limit (issue 9 item 10) ---------------------------------------
 def test_overstrained_prediction_is_flagged_and_exits_4():
-    proc = run('predict', '--tension', '100', '--json', check=False)
+    proc = run('predict', '--tension', '30', '--json', check=False)
     one_line_error(proc, 4, 'strain limit', '--allow-overstrain')
     out = json.loads(proc.stdout)                 # still printed, flagged
     assert out['over_strain_limit'] is True and out['strain_limit'] == 0.05
-    assert out['peak_strain'] > 0.2
-    allowed = run('predict', '--tension', '100', '--json', '--allow-overstrain')
+    assert out['peak_strain'] > 0.08
+    allowed = run('predict', '--tension', '30', '--json', '--allow-overstrain')
     assert json.loads(allowed.stdout)['over_strain_limit'] is True
-    text = run('predict', '--tension', '100', '--allow-overstrain').stdout
+    text = run('predict', '--tension', '30', '--allow-overstrain').stdout
     assert 'OVER THE STRAIN LIMIT' in text
     # an absurd axial tip force converges to a nonsense shape: flagged the same way
     one_line_error(run('predict', '--tip-force-z', '1e6', check=False), 4, 'strain limit')
@@ -118,12 +118,12 @@ def test_overstrained_prediction_is_flagged_and_exits_4():
 
 
 def test_sweep_and_compare_flag_overstrain():
-    proc = run('sweep', '--stop', '100', '--step', '50', '--csv', check=False)
+    proc = run('sweep', '--stop', '40', '--step', '20', '--csv', check=False)
     one_line_error(proc, 4, 'strain limit')
     rows = [line.split(',') for line in proc.stdout.strip().splitlines()]
     assert rows[0][-1] == 'over_strain_limit'
     assert [r[-1] for r in rows[1:]] == ['0', '1', '1']
-    assert run('sweep', '--stop', '100', '--step', '50', '--allow-overstrain').returncode == 0
+    assert run('sweep', '--stop', '40', '--step', '20', '--allow-overstrain').returncode == 0
     big = run('compare', '--moment', '0.05', '--json', check=False)
     one_line_error(big, 4, 'strain limit')
     assert json.loads(big.stdout)['scan']['over_strain_limit'] is True

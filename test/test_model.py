@@ -29,7 +29,7 @@ def model(params):
 
 def test_seven_newtons_bend_about_172_degrees(model):
     shape = model.solve(7.0)
-    assert abs(math.degrees(shape.bending_angle_rad) - 172.0) <= 10.0
+    assert abs(math.degrees(shape.bending_angle_rad) - 172.0) <= 2.0   # the shipped fit
     assert shape.tip_position_m[0] > 0  # cable a bends toward +x
     # friction: tension falls from the base to the tip, monotonically
     seg = shape.segment_tensions_n[0]
@@ -38,9 +38,12 @@ def test_seven_newtons_bend_about_172_degrees(model):
 
 @pytest.mark.parametrize('force, measured_mm', [(0.3, 23.87), (0.4, 26.61)])
 def test_lateral_tip_force_matches_paper(model, force, measured_mm):
+    """The paper's tip displacement (Sec. III-C): the in-plane distance the tip moves."""
+    straight = model.solve(0.0).tip_position_m
     shape = model.solve(0.0, tip_force_n=(force, 0.0, 0.0))
-    lateral_mm = shape.tip_position_m[0] * 1e3
-    assert abs(lateral_mm - measured_mm) <= 0.15 * measured_mm
+    moved = shape.tip_position_m - straight
+    assert moved[0] > 0 and moved[2] < 0               # toward the force, and down
+    assert abs(np.linalg.norm(moved) * 1e3 - measured_mm) <= 0.05 * measured_mm
 
 
 def test_no_load_is_straight(model, params):
@@ -133,7 +136,7 @@ def test_tip_force_carried_through_deformed_chain(model):
 
 
 def test_peak_strain_grows_with_bending_and_is_about_theta_t_over_2l(params, model):
-    shape = model.solve(1e-3 / 1.33e-3 * 0.01)
+    shape = model.solve(1e-5 / params.cable_radius_m)    # a 0.01 N mm moment: small angles
     g = joint_geometry(params)
     theta = shape.joint_angles_rad[0]
     nominal = max(theta * g.t_over_l / 2)
@@ -164,7 +167,7 @@ def test_bad_inputs_raise_one_line_errors(model, params):
     with pytest.raises(SolveError, match='>= 0 N'):
         model.solve(-1.0)
     with pytest.raises(SolveError, match='did not converge'):
-        model.solve(200.0)
+        model.solve(1e6)                       # far past anything physical
     with pytest.raises(ParameterError, match='cannot assemble'):
         params.replace(backbone_height_m=3e-3)
     with pytest.raises(ParameterError, match='friction'):
@@ -180,3 +183,42 @@ def test_calibration_recovers_modulus_and_friction(params):
     assert result.youngs_modulus_pa == pytest.approx(60e9, rel=0.03)
     assert abs(result.friction_coefficient - 0.1) <= 0.015
     assert result.mean_tip_error_m < 0.5e-3 < np.mean(result.initial_tip_errors_m)
+
+
+def test_shipped_parameters_are_the_fit_to_the_papers_points(params):
+    """config/paper_points.csv (172 deg at 7 N, 23.87 / 26.61 mm at 0.3 / 0.4 N) fitted over
+    E and the cable radius, friction kept at the paper's 0.08, gives the shipped set."""
+    from scan_ros.config import config_path
+    from scan_ros.model.calibration import read_samples_csv
+    samples = read_samples_csv(config_path('paper_points.csv'))
+    start = params.replace(youngs_modulus_pa=67e9, cable_radius_m=1.33e-3)
+    result = calibrate(samples, start, fit=('youngs_modulus', 'cable_radius'))
+    assert result.free == ()
+    assert result.youngs_modulus_pa == pytest.approx(params.youngs_modulus_pa, rel=0.005)
+    assert result.cable_radius_m == pytest.approx(params.cable_radius_m, rel=0.005)
+    assert math.degrees(result.angle_errors_rad.max()) < 0.05
+    measured = np.array([s.tip_displacement_m for s in samples[1:]])
+    assert np.all(result.displacement_errors_m / measured < 0.05)
+    # friction too: one angle cannot tell friction from radius, and the fit says so
+    three = calibrate(samples, start, fit=('youngs_modulus', 'friction', 'cable_radius'))
+    assert set(three.free) == {'friction', 'cable_radius'}
+
+
+def test_calibration_fits_mixed_free_bending_and_lateral_force_samples(params):
+    """Tips under cable tension and under a lateral tip force, in one fit over E, mu, r."""
+    from scan_ros.model.calibration import Sample
+    truth = ScanModel(params.replace(youngs_modulus_pa=80e9, friction_coefficient=0.12,
+                                     cable_radius_m=1.8e-3))
+    samples = simulate_samples(truth, paper_protocol(4.0, 1.0, 1), noise_m=0.0)
+    rng = np.random.default_rng(5)
+    for force in (0.1, 0.2, 0.3, 0.4):
+        tip = truth.solve(0.0, tip_force_n=(force, 0.0, 0.0)).tip_position_m
+        samples.append(Sample(0.0, 0.0, float(tip[0] + rng.normal(0, 2e-5)),
+                              float(tip[2] + rng.normal(0, 2e-5)), 1.0, tip_force_x_n=force))
+    result = calibrate(samples, params, fit=('youngs_modulus', 'friction', 'cable_radius'))
+    assert result.free == ()
+    assert result.youngs_modulus_pa == pytest.approx(80e9, rel=0.01)
+    assert result.cable_radius_m == pytest.approx(1.8e-3, rel=0.01)
+    assert result.friction_coefficient == pytest.approx(0.12, abs=0.005)
+    assert result.tip_errors_m.max() < 0.1e-3
+    assert result.summary()['samples'] == len(samples)

@@ -26,7 +26,7 @@ def forward(model, solution, cold=True):
 
 
 def assert_same_shape(a, b):
-    """Within the forward solver's tolerance (about 2e-7 rad per joint)."""
+    """Within the forward solver's tolerance (a few 1e-6 rad of bending, 0.1 um of tip)."""
     assert a.bending_angle_rad == pytest.approx(b.bending_angle_rad, abs=1e-5)
     np.testing.assert_allclose(a.joint_angles_rad, b.joint_angles_rad, rtol=0, atol=2e-6)
     np.testing.assert_allclose(a.tip_position_m, b.tip_position_m, rtol=0, atol=1e-7)
@@ -93,14 +93,15 @@ def test_pretension_tip_load_and_friction_direction(model, inverse):
 
 def test_warm_start_follows_a_ramp_and_matches_cold(inverse):
     case = inverse.load_case(0.3)
-    previous = None
+    previous, solves = None, []
     for degrees in np.arange(-120.0, 121.0, 7.5):
         warm = inverse.for_angle(math.radians(degrees), case, initial=previous)
         cold = inverse.for_angle(math.radians(degrees), case)
-        assert warm.tension_a_n == pytest.approx(cold.tension_a_n, abs=2e-5)
-        assert warm.tension_b_n == pytest.approx(cold.tension_b_n, abs=2e-5)
-        assert warm.solves <= 4
+        assert warm.tension_a_n == pytest.approx(cold.tension_a_n, abs=5e-5)
+        assert warm.tension_b_n == pytest.approx(cold.tension_b_n, abs=5e-5)
+        solves.append(warm.solves)
         previous = warm
+    assert max(solves) <= 3 and np.mean(solves) <= 2.5
 
 
 def test_tension_limit_bounds_the_reachable_angles(model, inverse):

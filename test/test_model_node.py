@@ -94,7 +94,7 @@ def test_strain_warn_error_and_failed_solve(ros_context, spin, tmp_path):
     probe.send(6.0)   # about 1.8 %: ERROR
     assert spin(ex, lambda: level_is(probe, DiagnosticStatus.ERROR)
                 and 'over the limit' in probe.model_status().message, 4)
-    probe.send(500.0)  # cannot be solved: ERROR, node alive
+    probe.send(1e6)    # cannot be solved: ERROR, node alive
     assert spin(ex, lambda: node.failures > 0, 4)
     assert spin(ex, lambda: 'solve failed' in probe.model_status().message, 3)
     count = len(probe.got['tip'])

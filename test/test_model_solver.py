@@ -202,7 +202,7 @@ def test_joint_batch_is_joint_equilibrium():
 
 def test_solve_failure_is_still_a_one_line_error(model):
     with pytest.raises(SolveError, match='did not converge') as info:
-        model.solve(200.0, tip_force_n=(0.0, 0.1, 0.0))
+        model.solve(1e6, tip_force_n=(0.0, 0.1, 0.0))
     assert '\n' not in str(info.value) and '0.1' in str(info.value)
 
 
@@ -218,8 +218,10 @@ def test_solve_failure_is_still_a_one_line_error(model):
       'tip_moment_nm': -0.002126934639126851, 'sliding': (-1.0, 1.0)}, 4.455900981847099),
 ])
 def test_hard_load_cases_converge_to_the_previous_solvers_equilibrium(loads, bend_rad):
-    """Found by random load cases; the bend is what the solver before the speed work gave."""
-    model = ScanModel(load_parameters().replace(friction_coefficient=0.3))
+    """Found by random load cases; the bend is what the solver before the speed work gave
+    (with the parameters shipped then: E = 67 GPa, cable radius 1.33 mm)."""
+    model = ScanModel(load_parameters().replace(friction_coefficient=0.3, youngs_modulus_pa=67e9,
+                                                cable_radius_m=1.33e-3))
     shape = model.solve(**loads)
     assert shape.residual <= 1.0
     assert abs(shape.bending_angle_rad - bend_rad) <= 2e-6

@@ -5,12 +5,13 @@ then calibration and the report.
     python -m scan_ros.cli.demo --cycles 1 --output /tmp/runs
 
 Everything runs in this process through bringup: one simulated rig (whose manipulator is
-made to differ from the nominal model, as a real one does: --true-modulus-gpa,
---true-friction) behind the simulated servos, load cells and camera; the servo node's
-tension controller follows the protocol's setpoints, the camera tracks the tip, the model
-node predicts it and the experiment node records every topic and one row per step. The
-recorded run is then calibrated (E and friction) and reported. Ctrl-C aborts cleanly: the
-rig is left safe and the partial recording stays readable.
+made to differ from the nominal model, as a real one does: by default E 10 % below the
+model file's, friction 0.10 against 0.08; --true-modulus-gpa, --true-friction) behind the
+simulated servos, load cells and camera; the servo node's tension controller follows the
+protocol's setpoints, the camera tracks the tip, the model node predicts it and the
+experiment node records every topic and one row per step. The recorded run is then
+calibrated (E and friction) and reported. Ctrl-C aborts cleanly: the rig is left safe and
+the partial recording stays readable.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+TRUE_MODULUS_FRACTION = 0.9   # the simulated manipulator's E against the model file's
 
 # The demo's simulated camera: a smaller image at a lower rate than the camera node's sim
 # defaults, so the whole protocol fits the 2-minute budget on a 2-core machine (the tip is
@@ -44,7 +47,8 @@ class DemoResult:
 
 
 def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
-             step_n: float = 0.5, true_modulus_pa: float = 60e9, true_friction: float = 0.10,
+             step_n: float = 0.5, true_modulus_pa: float | None = None,
+             true_friction: float = 0.10,
              run_name: str = '', settle: dict[str, Any] | None = None, report: bool = True,
              namespace: str = 'scan', say: Callable[[str], None] = print,
              sim_overrides: dict[str, Any] | None = None,
@@ -55,6 +59,9 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
     from scan_ros.nodes.bringup import Bringup
 
     t0 = time.monotonic()
+    if true_modulus_pa is None:
+        from scan_ros.model import load_parameters
+        true_modulus_pa = TRUE_MODULUS_FRACTION * load_parameters().youngs_modulus_pa
     exp_params: dict[str, Any] = {
         'rig': 'sim', 'protocol': 'free_bending', 'output_dir': str(Path(output).resolve()),
         'run_name': run_name, 'cycles': int(cycles), 'tension_max_n': float(max_tension_n),
@@ -136,8 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--cycles', type=int, default=3, help='loading cycles (paper: 3)')
     parser.add_argument('--max-tension', type=float, default=4.0, help='top tension [N]')
     parser.add_argument('--step', type=float, default=0.5, help='tension step [N]')
-    parser.add_argument('--true-modulus-gpa', type=float, default=60.0,
-                        help="the simulated manipulator's Young's modulus [GPa]")
+    parser.add_argument('--true-modulus-gpa', type=float, default=None,
+                        help="the simulated manipulator's Young's modulus [GPa] (default: "
+                             f"{TRUE_MODULUS_FRACTION:.0%} of the model file's)")
     parser.add_argument('--true-friction', type=float, default=0.10,
                         help="the simulated manipulator's knot friction")
     parser.add_argument('--no-report', action='store_true', help='skip calibration and report')
@@ -149,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         problems.append('--cycles must be 1 - 100')
     if not (0 < args.step <= args.max_tension <= 10):
         problems.append('need 0 < --step <= --max-tension <= 10 N')
-    if not 10 <= args.true_modulus_gpa <= 300:
+    if args.true_modulus_gpa is not None and not 10 <= args.true_modulus_gpa <= 300:
         problems.append('--true-modulus-gpa must be 10 - 300')
     if not 0 <= args.true_friction < 1:
         problems.append('--true-friction must be 0 - 1')
@@ -160,7 +168,9 @@ def main(argv: list[str] | None = None) -> int:
     from scan_ros.experiments.report import ReportError
     try:
         result = run_demo(args.output, cycles=args.cycles, max_tension_n=args.max_tension,
-                          step_n=args.step, true_modulus_pa=args.true_modulus_gpa * 1e9,
+                          step_n=args.step,
+                          true_modulus_pa=(None if args.true_modulus_gpa is None
+                                           else args.true_modulus_gpa * 1e9),
                           true_friction=args.true_friction, report=not args.no_report,
                           log_level=args.log_level)
     except KeyboardInterrupt:

@@ -117,7 +117,8 @@ class CalibrationResult:
             'max_angle_error_rad': stat(self.angle_errors_rad, np.max),
             'max_displacement_error_m': stat(self.displacement_errors_m, np.max),
             'samples': int(self.predicted.shape[0]),
-            'predicted': [dict(zip(PREDICTED, (float(v) for v in row), strict=True))
+            'predicted': [dict(zip(PREDICTED, (float(v) if math.isfinite(v) else None
+                                               for v in row), strict=True))
                           for row in self.predicted],
             'evaluations': self.evaluations,
             'success': self.success,
@@ -259,13 +260,15 @@ def _fit_names(fit: Sequence[str], fit_radius: bool) -> tuple[str, ...]:
     return tuple(names)
 
 
-def _free_directions(jac: np.ndarray, names: tuple[str, ...], x: np.ndarray) -> tuple[str, ...]:
+def _free_directions(jac: np.ndarray, names: tuple[str, ...], span: np.ndarray
+                     ) -> tuple[str, ...]:
     """Fitted parameters along a direction the residuals hardly change (not determined).
 
-    The Jacobian per relative change of each parameter is compared by its singular values:
-    a direction 1e-4 times less sensitive than the best one is taken as free.
+    The Jacobian per change of each parameter across its bounds (``span``) is compared by its
+    singular values: a direction 1e-4 times less sensitive than the best one is free, and so
+    are the parameters that make it up.
     """
-    scaled = jac * np.where(x != 0, np.abs(x), 1.0)[None, :]
+    scaled = jac * span[None, :]
     if scaled.shape[0] < scaled.shape[1]:
         scaled = np.vstack([scaled, np.zeros((scaled.shape[1] - scaled.shape[0],
                                               scaled.shape[1]))])
@@ -324,6 +327,17 @@ def calibrate(samples: list[Sample], params: ManipulatorParameters, fit_radius: 
     fit_result = least_squares(residuals, x0, bounds=(lo, hi), x_scale='jac', diff_step=1e-4,
                                xtol=1e-8, ftol=1e-10, max_nfev=200)
     best = with_x(fit_result.x)
+    # the Jacobian at the result, each step toward the inside of the bounds (the solver's
+    # own is not reliable at an active bound)
+    base = residuals(fit_result.x)
+    jac = np.empty((base.size, len(names)))
+    for i in range(len(names)):
+        step = 1e-3 * (hi[i] - lo[i])
+        if fit_result.x[i] + step > hi[i]:
+            step = -step
+        x = fit_result.x.copy()
+        x[i] += step
+        jac[:, i] = (residuals(x) - base) / step
     predicted = predict_samples(best, samples)
     tip, angle, disp = _errors(predicted, samples)
     return CalibrationResult(
@@ -333,7 +347,7 @@ def calibrate(samples: list[Sample], params: ManipulatorParameters, fit_radius: 
         initial_tip_errors_m=_errors(initial, samples)[0], evaluations=evaluations,
         success=bool(fit_result.success), message=str(fit_result.message), params=best,
         angle_errors_rad=angle, displacement_errors_m=disp, predicted=predicted,
-        fitted=names, free=_free_directions(fit_result.jac, names, fit_result.x))
+        fitted=names, free=_free_directions(jac, names, hi - lo))
 
 
 INPUT_COLUMNS = ('tension_a_n', 'tension_b_n', 'tip_force_x_n', 'sliding')

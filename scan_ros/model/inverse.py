@@ -145,9 +145,10 @@ class InverseModel:
     ``tension_limit_n`` or less). The strain limit is the model parameters'.
     """
 
-    # The forward solve is exact to about 1e-7 relative (3e-7 rad at 172 deg), so the
-    # inverse stops at a few times that: 2e-6 rad is 0.1 um at the tip.
-    angle_tol_rad = 2e-6           # |theta(u) - goal|
+    # The forward solve stops within its residual tolerance, which leaves the bending angle
+    # a few 1e-6 rad from the exact equilibrium (solves from two nearby starts differ by up
+    # to 4e-6 rad): the inverse stops at 1e-5 rad (0.4 um at the tip).
+    angle_tol_rad = 1e-5           # |theta(u) - goal|
     tension_tol_n = 1e-6           # a Newton step this small has converged (~5e-7 rad)
     tip_tol_m = 1e-8               # tip - goal along the curve's tangent at a projection
     max_newton = 25                # forward solves per goal before giving up
@@ -161,6 +162,7 @@ class InverseModel:
         self.tension_limit_n = float(tension_limit_n)
         self.strain_limit = model.params.strain_limit
         self._tables: dict[LoadCase, _Table] = {}
+        self._last_slopes: tuple | None = None
 
     # ------------------------------------------------------------------ load cases
     def load_case(self, pretension_n: float = 0.0,
@@ -277,7 +279,13 @@ class InverseModel:
                                reachable_rad=(table.low.angle_rad, table.high.angle_rad))
 
     def _side_slopes(self, shape: Shape, u: float) -> dict[float, tuple[float, np.ndarray]]:
-        return {side: (angle, tip) for angle, tip, side in self._slopes(shape, u)}
+        """Slopes per side, remembered for the last shape (a warm start begins there)."""
+        last = self._last_slopes
+        if last is not None and last[0] is shape and last[1] == u:
+            return last[2]
+        slopes = {side: (angle, tip) for angle, tip, side in self._slopes(shape, u)}
+        self._last_slopes = (shape, u, slopes)
+        return slopes
 
     def _solve_angle(self, goal: float, case: LoadCase, table: _Table, shape: Shape,
                      u: float) -> InverseSolution:
