@@ -25,10 +25,10 @@ tubes:                    # i = 1 outer tube, i = 2 inner tube
     beam_depth_mm: 0.15
 section_inertia: elliptical   # elliptical (paper Eq. 11, averaged) | rectangular (d t^3 / 12)
 pivots_per_joint: 1           # planar CAFPs acting in parallel per joint (see the model docs)
-youngs_modulus_gpa: 100.9     # fitted with the cable radius to the paper's 172 deg at 7 N and lateral
+youngs_modulus_gpa: 80.2      # fitted with the cable radius to the paper's 172 deg at 7 N and lateral
                               # tip displacements 23.87 / 26.61 mm at 0.3 / 0.4 N (config/paper_points.csv)
 friction_coefficient: 0.08    # routing knots, paper's calibrated value (kept: one angle cannot fit it too)
-cable_radius_mm: 2.045        # cable distance from the axis: not in the paper, fitted with E (see above)
+cable_radius_mm: 1.61         # cable distance from the axis: not in the paper, fitted with E (see above)
 cables: [1.0, -1.0]           # lateral side of cable a and b (+1 = +x side)
 knot_every: 2                 # cable passes a routing knot every other disk ...
 first_knot: 1                 # ... starting at disk 1 (so the knots are disks 1, 3, ..., 19)

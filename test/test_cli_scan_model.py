@@ -196,6 +196,10 @@ GOOD_ROWS = '1.0,0.0090,0.0420\n2.0,0.0170,0.0390\n3.0,0.0240,0.0330\n'
     ('tension_a_n,tip_x_m,tip_z_m\n1.0,abc,0.042\n' + GOOD_ROWS, ('line 2', 'not a number')),
     ('tension_a_n,tip_x_m,tip_z_m\n1.0,nan,0.042\n' + GOOD_ROWS, ('line 2', 'finite')),
     ('tension_a_n\n1.0\n2.0\n', ('nothing measured',)),
+    ('tension_a_n,tip_force_x_n,tip_displacement_m\n0,0.3,0.024\n0,0,0.02\n',
+     ('line 3', 'needs a lateral tip force')),
+    ('tension_a_n,tip_force_x_n,tip_displacement_m\n0,0.3,23.87\n0,0.4,26.61\n',
+     ('line 2', 'metres')),
 ])
 def test_calibrate_csv_mistakes_are_one_line(tmp_path, text, fragments):
     path = tmp_path / 'data.csv'
@@ -255,3 +259,22 @@ def test_inverse_tip_projects_and_predict_agrees():
 ])
 def test_inverse_refusals_are_one_line(args, fragments):
     one_line_error(run('inverse', *args, check=False), 2, *fragments)
+
+
+def test_calibrate_the_papers_points():
+    """Mixed samples: the free-bending angle and the lateral-force displacements."""
+    from scan_ros.config import config_path
+    data = str(config_path('paper_points.csv'))
+    out = json.loads(run('calibrate', data, '--fit', 'modulus,radius', '--json').stdout)
+    assert out['fitted'] == ['youngs_modulus', 'cable_radius'] and out['free'] == []
+    assert out['friction_coefficient'] == 0.08                       # kept
+    angle, low, high = (p for p in out['predicted'])
+    assert math.degrees(angle['bending_angle_rad']) == pytest.approx(172.0, abs=0.05)
+    assert low['tip_displacement_m'] == pytest.approx(0.02387, rel=0.02)
+    assert high['tip_displacement_m'] == pytest.approx(0.02661, rel=0.02)
+    assert out['mean_tip_error_m'] is None                           # no tips measured
+    text = run('calibrate', data, '--fit', 'modulus,friction,radius').stdout
+    assert 'do not determine friction and cable_radius separately' in text
+    assert 'tip displacement' in text and 'measured 23.87' in text
+    one_line_error(run('calibrate', data, '--fit', 'modulus,stiffness', check=False), 2,
+                   '--fit takes')

@@ -23,7 +23,7 @@ from scan_ros import names
 from scan_ros.recording import message_definition, read_run_info, read_steps, segment_files
 
 ROOT = Path(__file__).resolve().parent.parent
-TRUE_E = 83e9            # the simulated manipulator, 18 % below the nominal 100.9 GPa ...
+TRUE_E = 66e9            # the simulated manipulator, 18 % below the nominal 80.2 GPa ...
 TRUE_MU = 0.15           # ... and 0.08, so the fit has to move to find them
 NS = '/scan/'
 

@@ -38,12 +38,12 @@ def test_seven_newtons_bend_about_172_degrees(model):
 
 @pytest.mark.parametrize('force, measured_mm', [(0.3, 23.87), (0.4, 26.61)])
 def test_lateral_tip_force_matches_paper(model, force, measured_mm):
-    """The paper's tip displacement (Sec. III-C): the in-plane distance the tip moves."""
+    """The paper's tip displacement (Sec. III-C): how far the tip moves along the force."""
     straight = model.solve(0.0).tip_position_m
     shape = model.solve(0.0, tip_force_n=(force, 0.0, 0.0))
     moved = shape.tip_position_m - straight
-    assert moved[0] > 0 and moved[2] < 0               # toward the force, and down
-    assert abs(np.linalg.norm(moved) * 1e3 - measured_mm) <= 0.05 * measured_mm
+    assert moved[2] < 0                                # it also drops (not part of it)
+    assert abs(moved[0] * 1e3 - measured_mm) <= 0.05 * measured_mm
 
 
 def test_no_load_is_straight(model, params):
@@ -222,3 +222,21 @@ def test_calibration_fits_mixed_free_bending_and_lateral_force_samples(params):
     assert result.friction_coefficient == pytest.approx(0.12, abs=0.005)
     assert result.tip_errors_m.max() < 0.1e-3
     assert result.summary()['samples'] == len(samples)
+
+
+def test_the_other_reading_of_the_lateral_figure(params):
+    """docs/model.md: read as the in-plane distance the tip moves, the paper's lateral figures
+    would need E = 100.9 GPa and a 2.045 mm cable radius; the shipped set (fitted to the
+    displacement along the force) moves the tip 10-12 % further than that in the plane."""
+    def moved(p, force):
+        model = ScanModel(p)
+        return model.solve(0.0, tip_force_n=(force, 0.0, 0.0)).tip_position_m - \
+            model.solve(0.0).tip_position_m
+
+    other = params.replace(youngs_modulus_pa=100.9e9, cable_radius_m=2.045e-3)
+    bend = math.degrees(ScanModel(other).solve(7.0).bending_angle_rad)
+    assert bend == pytest.approx(172, abs=0.1)
+    for force, paper_mm, shipped_excess in ((0.3, 23.87, 0.103), (0.4, 26.61, 0.117)):
+        assert np.linalg.norm(moved(other, force)) * 1e3 == pytest.approx(paper_mm, rel=0.02)
+        in_plane = np.linalg.norm(moved(params, force)) * 1e3
+        assert in_plane / paper_mm - 1 == pytest.approx(shipped_excess, abs=0.01)

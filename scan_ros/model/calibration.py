@@ -11,9 +11,10 @@ tension). Each sample measures one or more of
 
 * the tip in the bending plane (``tip_x_m``, ``tip_z_m``: the camera's tracked tip);
 * the bending angle (``bending_angle_rad``: e.g. the paper's 172 deg at 7 N);
-* the tip displacement (``tip_displacement_m``): the in-plane distance of the tip from where
-  it is under the same tensions without the tip force. This is how the paper reports the
-  stiffness test (Sec. III-C, see :mod:`scan_ros.model`).
+* the tip displacement (``tip_displacement_m``) under a lateral tip force: how far the tip
+  moved along the force (scan_base x, positive with the force) from where it is under the
+  same tensions without it. This is the paper's stiffness-test figure (Sec. III-C, its "X
+  displacement"; the report's ``lateral_displacement_m`` is the same definition).
 
 Residuals share one scale, millimetres: tip and displacement errors as they are, an angle
 error as the arc it sweeps along the flexible length (1 deg is 0.66 mm at 38 mm).
@@ -55,7 +56,7 @@ class Sample:
     sliding: float = 1.0                  # +1 cables pulled, -1 released
     tip_force_x_n: float = 0.0            # lateral tip force (+x, constant direction)
     bending_angle_rad: float | None = None
-    tip_displacement_m: float | None = None   # from the same tensions' tip without the force
+    tip_displacement_m: float | None = None   # along the force, from the tip without it
     where: str = ''                       # for messages, e.g. 'data.csv line 4'
 
     @property
@@ -168,8 +169,8 @@ def predict_samples(params: ManipulatorParameters | ScanModel, samples: list[Sam
                     ) -> np.ndarray:
     """(N, 5) predictions per sample (columns :data:`PREDICTED`), solved in order.
 
-    Each solve is warm-started from the previous one; ``tip_displacement_m`` is measured from
-    the tip under the same tensions without the tip force (solved once per tension case).
+    Each solve is warm-started from the previous one; ``tip_displacement_m`` is the move along
+    the tip force from the tip under the same tensions without it (solved once per case).
     """
     model = params if isinstance(params, ScanModel) else ScanModel(params)
     out = np.full((len(samples), len(PREDICTED)), np.nan)
@@ -186,7 +187,7 @@ def predict_samples(params: ManipulatorParameters | ScanModel, samples: list[Sam
             if key not in references:
                 references[key] = model.solve(s.tension_a_n, s.tension_b_n, sliding=s.sliding,
                                               initial=shape).tip_position_m[[0, 2]]
-            out[i, 3] = float(np.hypot(*(tip - references[key])))
+            out[i, 3] = math.copysign(1.0, s.tip_force_x_n) * float(tip[0] - references[key][0])
     return out
 
 
@@ -224,7 +225,7 @@ def check_samples(samples: Sequence[Sample], params: ManipulatorParameters) -> N
     A tip farther from the base's top than the flexible length (+10 % for the camera's
     calibration) is out of reach, e.g. millimetres written as metres; an angle beyond a full
     turn is degrees written as radians; a displacement beyond twice the flexible length
-    cannot happen; ``sliding`` is +1 or -1.
+    cannot happen, nor one without a tip force; ``sliding`` is +1 or -1.
     """
     length = params.flexible_length_m
     reach = 1.1 * length
@@ -243,10 +244,14 @@ def check_samples(samples: Sequence[Sample], params: ManipulatorParameters) -> N
         if s.bending_angle_rad is not None and abs(s.bending_angle_rad) > 2 * math.pi:
             raise CalibrationError(f'{where}: bending_angle_rad = {s.bending_angle_rad:g} is '
                                    'beyond a full turn (angles must be in radians)')
-        if s.tip_displacement_m is not None and not 0 <= s.tip_displacement_m <= 2 * reach:
-            raise CalibrationError(
-                f'{where}: tip_displacement_m = {s.tip_displacement_m:g} is outside 0 to '
-                f'{2 * length * 1e3:.0f} mm, what the manipulator can reach (metres?)')
+        if s.tip_displacement_m is not None:
+            if not abs(s.tip_displacement_m) <= 2 * reach:
+                raise CalibrationError(
+                    f'{where}: tip_displacement_m = {s.tip_displacement_m:g} is beyond '
+                    f'{2 * length * 1e3:.0f} mm, what the manipulator can reach (metres?)')
+            if s.tip_force_x_n == 0:
+                raise CalibrationError(f'{where}: tip_displacement_m needs a lateral tip force '
+                                       '(tip_force_x_n), it is measured along it')
 
 
 def _fit_names(fit: Sequence[str], fit_radius: bool) -> tuple[str, ...]:

@@ -48,9 +48,9 @@ class ManipulatorParameters:
     disk_height_m: float = 0.4e-3
     section_inertia: str = 'elliptical'
     pivots_per_joint: int = 1
-    youngs_modulus_pa: float = 100.9e9
+    youngs_modulus_pa: float = 80.2e9
     friction_coefficient: float = 0.08
-    cable_radius_m: float = 2.045e-3
+    cable_radius_m: float = 1.61e-3
     cables: tuple[float, ...] = (1.0, -1.0)
     knot_every: int = 2
     first_knot: int = 1
