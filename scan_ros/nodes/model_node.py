@@ -49,10 +49,10 @@ class ModelNodeConfig:
     frame_id: str = setting(names.BASE_FRAME, 'frame of every output', read_only=True)
     strain_warn_fraction: float = setting(0.8, 'WARN when the peak strain passes this fraction '
                                           'of the limit', low=0.0, high=1.0)
-    max_rate_hz: float = setting(200.0, 'solve at most this often: a sample sooner after the '
-                                 'last solve waits for the interval (a newer one replaces it); '
-                                 'never delays a sample that is due', low=1.0, high=2000.0,
-                                 read_only=True)
+    max_rate_hz: float = setting(200.0, 'solve at most this often [Hz]: a sample that arrives '
+                                 'sooner after the last solve is held until the interval has '
+                                 'passed (a newer one replaces it); one that is due is solved '
+                                 'at once', low=1.0, high=2000.0, read_only=True)
     sliding_deadband_n: float = setting(0.02, 'tension change that flips the friction direction '
                                         '(pulling vs releasing) [N]', low=0.0, high=1.0)
 
