@@ -168,6 +168,9 @@ def test_bad_inputs_raise_one_line_errors(model, params):
         model.solve(-1.0)
     with pytest.raises(SolveError, match='did not converge'):
         model.solve(1e6)                       # far past anything physical
+    for sliding in (0.5, 0.0, (1.0, 2.0), (1.0, 1.0, 1.0), 'x'):
+        with pytest.raises(SolveError, match='sliding must be'):
+            model.solve(1.0, sliding=sliding)
     with pytest.raises(ParameterError, match='cannot assemble'):
         params.replace(backbone_height_m=3e-3)
     with pytest.raises(ParameterError, match='friction'):

@@ -52,7 +52,15 @@ class UnreachableGoalError(ValueError):
 
 @dataclass(frozen=True)
 class LoadCase:
-    """What the inverse holds fixed: antagonist pretension, tip load, friction direction."""
+    """What the inverse holds fixed: antagonist pretension, tip load, friction direction.
+
+    ``sliding`` is per cable as in :meth:`ScanModel.solve`: +1 for a cable being pulled in,
+    -1 for one paying out. Bending further toward +x pulls cable a while b pays out at its
+    pretension: (+1, -1); coming back reverses both. A cable at 0 N has no friction, so
+    with no pretension only the agonist's value matters. Cases are hashable and each one's
+    table is kept: use the commanded pretension, not a measured one that changes every
+    sample.
+    """
 
     pretension_n: float = 0.0
     tip_force_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
