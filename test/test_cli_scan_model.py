@@ -111,8 +111,9 @@ def test_overstrained_prediction_is_flagged_and_exits_4():
     assert json.loads(allowed.stdout)['over_strain_limit'] is True
     text = run('predict', '--tension', '30', '--allow-overstrain').stdout
     assert 'OVER THE STRAIN LIMIT' in text
-    # an absurd axial tip force converges to a nonsense shape: flagged the same way
-    one_line_error(run('predict', '--tip-force-z', '1e6', check=False), 4, 'strain limit')
+    # an absurd axial tip force converges to a nonsense shape (beams stretched to 1.2 m):
+    # flagged the same way
+    one_line_error(run('predict', '--tip-force-z', '1e5', check=False), 4, 'strain limit')
     normal = json.loads(run('predict', '--tension', '7', '--json').stdout)
     assert normal['over_strain_limit'] is False
 

@@ -164,11 +164,12 @@ def test_lateral_plot_names_e_and_uses_the_papers_definition(report):
     labels = _legend(ax)
     e_fit = summary['calibration']['youngs_modulus_pa'] / 1e9
     assert f'model, 0 N tension, E = {e_fit:.1f} GPa (fitted)' in labels
-    assert 'model, 0 N tension, E = 67.0 GPa (nominal)' in labels
+    nominal = load_parameters()
+    e_nominal = f'{nominal.youngs_modulus_pa / 1e9:.1f} GPa (nominal)'
+    assert f'model, 0 N tension, E = {e_nominal}' in labels
     assert 'along the force (x)' in ax.get_ylabel()
     # the curve drawn is the x displacement the README quotes, not the in-plane distance
-    nominal = load_parameters()
-    [line] = [li for li in ax.get_lines() if li.get_label().endswith('67.0 GPa (nominal)')
+    [line] = [li for li in ax.get_lines() if li.get_label().endswith(e_nominal)
               and li.get_label().startswith('model, 0 N')]
     forces, drawn = (np.asarray(v, dtype=float) for v in line.get_data())
     k = int(np.argmin(abs(forces - 0.3)))
