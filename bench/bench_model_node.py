@@ -24,6 +24,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -91,9 +92,10 @@ def _measure(variant: str, namespace: str) -> tuple[list[float], int]:
 
     from scan_ros import names
 
+    log = tempfile.TemporaryFile(mode='w+')          # a pipe could fill and stall the child
     child = subprocess.Popen([sys.executable, __file__, '--serve', variant, namespace],
-                             env=dict(os.environ), stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True)
+                             env=dict(os.environ), stdout=subprocess.DEVNULL, stderr=log,
+                             text=True)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=int(os.environ['ROS_DOMAIN_ID']))
     node = Node('model_latency_probe', namespace=namespace, context=ctx)
@@ -118,8 +120,9 @@ def _measure(variant: str, namespace: str) -> tuple[list[float], int]:
         deadline = time.monotonic() + 30.0
         while not (pub.get_subscription_count() and node.count_publishers(names.MODEL_TIP)):
             if time.monotonic() > deadline or child.poll() is not None:
+                log.seek(0)
                 raise RuntimeError(f'model_node ({variant}) did not come up: '
-                                   f'{(child.stderr.read() if child.poll() is not None else "")}')
+                                   f'{log.read().strip()[-300:]}')
             time.sleep(0.05)
         time.sleep(0.5)                                   # discovery settles both ways
         period = 1.0 / RATE_HZ
@@ -157,6 +160,7 @@ def _measure(variant: str, namespace: str) -> tuple[list[float], int]:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         spinner.join(timeout=2.0)
+        log.close()
 
 
 def run() -> dict[str, float]:
