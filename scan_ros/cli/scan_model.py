@@ -1,5 +1,5 @@
 """scan_model: the static model from the command line (predict, sweep, compare, inverse,
-calibrate).
+calibrate, urdf).
 
 Every error is one line on stderr and a non-zero exit status: 2 for bad input (including a
 goal the manipulator cannot reach), 3 for a solve or fit that failed, 4 for a prediction
@@ -27,6 +27,7 @@ from scan_ros.model.calibration import (
     read_samples_csv,
 )
 from scan_ros.model.inverse import InverseModel, UnreachableGoalError
+from scan_ros.model.urdf import joint_state_record, urdf_xml
 
 EXIT_BAD_INPUT = 2
 EXIT_SOLVE_FAILED = 3
@@ -73,6 +74,7 @@ def shape_record(shape: Shape, strain_limit: float) -> dict:
         'peak_strain': float(shape.max_peak_strain),
         'joint_peak_strain': shape.peak_strain.tolist(),
         'cable_lengths_m': shape.cable_lengths_m.tolist(),
+        'joint_states': joint_state_record(shape),   # the URDF's joints (scan_model urdf)
         **strain_flag(shape.max_peak_strain, strain_limit),
     }
 
@@ -160,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument('--fit-radius', action='store_true', help='also fit the cable radius')
     ca.add_argument('--params', default=argparse.SUPPRESS, help='model YAML')
     ca.add_argument('--json', action='store_true')
+
+    ur = sub.add_parser('urdf', help='print the manipulator as a URDF')
+    ur.add_argument('--params', default=argparse.SUPPRESS, help='model YAML')
     return parser
 
 
@@ -375,6 +380,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             cmd_compare(params, args)
         elif args.command == 'inverse':
             cmd_inverse(ScanModel(params), args)
+        elif args.command == 'urdf':
+            print(urdf_xml(params, args.params or 'config/scan_manipulator.yaml'), end='')
         else:
             cmd_calibrate(params, args)
     except (UsageError, ConfigError, CalibrationError, UnreachableGoalError) as exc:
