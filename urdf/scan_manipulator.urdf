@@ -44,21 +44,21 @@
     <child link="pivot_01_x" />
     <origin xyz="0 0 0.0066" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_01_shift_z" type="prismatic">
     <parent link="pivot_01_x" />
     <child link="pivot_01" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_01" type="revolute">
     <parent link="pivot_01" />
     <child link="disk_01_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_01_fixed" type="fixed">
     <parent link="disk_01_face" />
@@ -90,21 +90,21 @@
     <child link="pivot_02_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_02_shift_z" type="prismatic">
     <parent link="pivot_02_x" />
     <child link="pivot_02" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_02" type="revolute">
     <parent link="pivot_02" />
     <child link="disk_02_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_02_fixed" type="fixed">
     <parent link="disk_02_face" />
@@ -136,21 +136,21 @@
     <child link="pivot_03_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_03_shift_z" type="prismatic">
     <parent link="pivot_03_x" />
     <child link="pivot_03" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_03" type="revolute">
     <parent link="pivot_03" />
     <child link="disk_03_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_03_fixed" type="fixed">
     <parent link="disk_03_face" />
@@ -182,21 +182,21 @@
     <child link="pivot_04_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_04_shift_z" type="prismatic">
     <parent link="pivot_04_x" />
     <child link="pivot_04" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_04" type="revolute">
     <parent link="pivot_04" />
     <child link="disk_04_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_04_fixed" type="fixed">
     <parent link="disk_04_face" />
@@ -228,21 +228,21 @@
     <child link="pivot_05_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_05_shift_z" type="prismatic">
     <parent link="pivot_05_x" />
     <child link="pivot_05" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_05" type="revolute">
     <parent link="pivot_05" />
     <child link="disk_05_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_05_fixed" type="fixed">
     <parent link="disk_05_face" />
@@ -274,21 +274,21 @@
     <child link="pivot_06_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_06_shift_z" type="prismatic">
     <parent link="pivot_06_x" />
     <child link="pivot_06" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_06" type="revolute">
     <parent link="pivot_06" />
     <child link="disk_06_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_06_fixed" type="fixed">
     <parent link="disk_06_face" />
@@ -320,21 +320,21 @@
     <child link="pivot_07_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_07_shift_z" type="prismatic">
     <parent link="pivot_07_x" />
     <child link="pivot_07" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_07" type="revolute">
     <parent link="pivot_07" />
     <child link="disk_07_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_07_fixed" type="fixed">
     <parent link="disk_07_face" />
@@ -366,21 +366,21 @@
     <child link="pivot_08_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_08_shift_z" type="prismatic">
     <parent link="pivot_08_x" />
     <child link="pivot_08" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_08" type="revolute">
     <parent link="pivot_08" />
     <child link="disk_08_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_08_fixed" type="fixed">
     <parent link="disk_08_face" />
@@ -412,21 +412,21 @@
     <child link="pivot_09_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_09_shift_z" type="prismatic">
     <parent link="pivot_09_x" />
     <child link="pivot_09" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_09" type="revolute">
     <parent link="pivot_09" />
     <child link="disk_09_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_09_fixed" type="fixed">
     <parent link="disk_09_face" />
@@ -458,21 +458,21 @@
     <child link="pivot_10_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_10_shift_z" type="prismatic">
     <parent link="pivot_10_x" />
     <child link="pivot_10" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_10" type="revolute">
     <parent link="pivot_10" />
     <child link="disk_10_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_10_fixed" type="fixed">
     <parent link="disk_10_face" />
@@ -504,21 +504,21 @@
     <child link="pivot_11_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_11_shift_z" type="prismatic">
     <parent link="pivot_11_x" />
     <child link="pivot_11" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_11" type="revolute">
     <parent link="pivot_11" />
     <child link="disk_11_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_11_fixed" type="fixed">
     <parent link="disk_11_face" />
@@ -550,21 +550,21 @@
     <child link="pivot_12_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_12_shift_z" type="prismatic">
     <parent link="pivot_12_x" />
     <child link="pivot_12" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_12" type="revolute">
     <parent link="pivot_12" />
     <child link="disk_12_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_12_fixed" type="fixed">
     <parent link="disk_12_face" />
@@ -596,21 +596,21 @@
     <child link="pivot_13_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_13_shift_z" type="prismatic">
     <parent link="pivot_13_x" />
     <child link="pivot_13" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_13" type="revolute">
     <parent link="pivot_13" />
     <child link="disk_13_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_13_fixed" type="fixed">
     <parent link="disk_13_face" />
@@ -642,21 +642,21 @@
     <child link="pivot_14_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_14_shift_z" type="prismatic">
     <parent link="pivot_14_x" />
     <child link="pivot_14" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_14" type="revolute">
     <parent link="pivot_14" />
     <child link="disk_14_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_14_fixed" type="fixed">
     <parent link="disk_14_face" />
@@ -688,21 +688,21 @@
     <child link="pivot_15_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_15_shift_z" type="prismatic">
     <parent link="pivot_15_x" />
     <child link="pivot_15" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_15" type="revolute">
     <parent link="pivot_15" />
     <child link="disk_15_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_15_fixed" type="fixed">
     <parent link="disk_15_face" />
@@ -734,21 +734,21 @@
     <child link="pivot_16_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_16_shift_z" type="prismatic">
     <parent link="pivot_16_x" />
     <child link="pivot_16" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_16" type="revolute">
     <parent link="pivot_16" />
     <child link="disk_16_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_16_fixed" type="fixed">
     <parent link="disk_16_face" />
@@ -780,21 +780,21 @@
     <child link="pivot_17_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_17_shift_z" type="prismatic">
     <parent link="pivot_17_x" />
     <child link="pivot_17" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_17" type="revolute">
     <parent link="pivot_17" />
     <child link="disk_17_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_17_fixed" type="fixed">
     <parent link="disk_17_face" />
@@ -826,21 +826,21 @@
     <child link="pivot_18_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_18_shift_z" type="prismatic">
     <parent link="pivot_18_x" />
     <child link="pivot_18" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_18" type="revolute">
     <parent link="pivot_18" />
     <child link="disk_18_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_18_fixed" type="fixed">
     <parent link="disk_18_face" />
@@ -872,21 +872,21 @@
     <child link="pivot_19_x" />
     <origin xyz="0 0 0.0016" rpy="0 0 0" />
     <axis xyz="1 0 0" />
-    <limit lower="-0.000329817344" upper="0.000317684221" effort="28.3939602" velocity="0" />
+    <limit lower="-0.000329817344" upper="0.000317684221" effort="33.9879941" velocity="0" />
   </joint>
   <joint name="joint_19_shift_z" type="prismatic">
     <parent link="pivot_19_x" />
     <child link="pivot_19" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 0 1" />
-    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="207.217268" velocity="0" />
+    <limit lower="-6.17246503e-05" upper="7.77101151e-05" effort="248.042162" velocity="0" />
   </joint>
   <joint name="joint_19" type="revolute">
     <parent link="pivot_19" />
     <child link="disk_19_face" />
     <origin xyz="0 0 0" rpy="0 0 0" />
     <axis xyz="0 1 0" />
-    <limit lower="-0.405020082" upper="0.388170721" effort="0.0225360604" velocity="0" />
+    <limit lower="-0.405020082" upper="0.388170721" effort="0.0269760007" velocity="0" />
   </joint>
   <joint name="disk_19_fixed" type="fixed">
     <parent link="disk_19_face" />
