@@ -26,7 +26,7 @@
     poll_hz: 20.0
     response_timeout_s: 0.1
     template_frames: 10      # frames in a row before a frame layout is trusted
-    max_rate_n_s: 200.0      # servo speed x spool radius x cable stiffness, with margin
+    max_rate_n_s: 50.0       # servo speed limit x spool radius x cable stiffness, with margin
     confirm: jumps           # changes: only for a display that sends each value twice
     frame_timeout_s: 1.0
     reconnect_min_s: 0.5

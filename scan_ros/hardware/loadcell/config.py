@@ -78,10 +78,12 @@ class SerialTensionConfig:
         'that layout is trusted; frames in any other layout are rejected', low=2, high=100,
         read_only=True)
     max_rate_n_s: float = setting(
-        200.0, 'fastest a cable tension can change [N/s]: servo speed x spool radius x '
-        'cable stiffness (5.8 rad/s x 0.01 m x 3000 N/m = 174 on the SCAN bench); a '
-        'reading is published only when it agrees with the frame before it this closely',
-        low=0.1, high=1e6, read_only=True)
+        50.0, 'fastest a cable tension can change [N/s]: servo_node\'s speed limit x spool '
+        'radius x cable stiffness (1.5 rad/s x 0.01 m x 3000 N/m = 45 on the SCAN bench); a '
+        'reading is published only when it agrees with the frame before it this closely, so '
+        'an undetectable flipped bit can be at most this rate x the frame interval off; a '
+        'cable that truly changes faster reads as stale until it slows (servo_node then '
+        'holds)', low=0.1, high=1e6, read_only=True)
     confirm: str = setting(
         'jumps', 'jumps: only readings beyond max_rate_n_s wait for a confirming frame; '
         'changes: every new value waits for a second frame with the same value (catches '

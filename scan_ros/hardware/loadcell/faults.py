@@ -290,7 +290,7 @@ class FaultRun:
 
 
 def run_faults(display: Display, kind: str, frames: int, seed: int = 0, *,
-               rate: float = 0.1, baud: int = 9600, max_rate_n_s: float = 200.0,
+               rate: float = 0.1, baud: int = 9600, max_rate_n_s: float = 50.0,
                template_frames: int = 10, confirm: str = 'jumps',
                repeat: int = 1, burst_every: int = 5000) -> FaultRun:
     """Send ``frames`` frames of ``display`` damaged by ``kind`` through the sensor's

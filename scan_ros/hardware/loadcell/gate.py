@@ -222,7 +222,7 @@ class ReadingGate:
     back ('' when it was not, or while the first layout and reading are being learned).
     """
 
-    def __init__(self, frames_to_learn: int = 10, max_rate_n_s: float = 200.0,
+    def __init__(self, frames_to_learn: int = 10, max_rate_n_s: float = 50.0,
                  confirm: str = 'jumps') -> None:
         self.template = TemplateLock(frames_to_learn)
         self.jumps = JumpCheck(max_rate_n_s, confirm)
