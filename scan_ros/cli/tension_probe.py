@@ -437,7 +437,7 @@ def _nothing_lines(report: Report) -> list[str]:
                      f'{h.baud} baud): unload the cable and probe again')
     if texty.text >= TEXT_LIKE:
         lines.append(f'  at {texty.baud} baud the bytes look like characters '
-                     f"({texty.text:.0%} text): '{printable(texty.data[-64:])}'")
+                     f"({texty.text:.0%} text): '{printable(texty.data, limit=64)}'")
         lines.append('  an unsupported format: docs/devices.md says how to read it; '
                      'tension_node cannot parse it as it is')
     else:
