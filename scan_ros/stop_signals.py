@@ -24,6 +24,12 @@ Decisions, signal by signal (:data:`SIGNAL_TABLE` for the ones that stop; the re
 
 A second signal while the safe stop runs is ignored, so it cannot interrupt the torque-off.
 
+A signal that comes before the handlers are in place (a node still importing when bringup
+stops the graph) would end the process with a traceback. ``bringup --processes`` therefore
+starts its nodes with these signals blocked (:func:`held_stop_signals`; the blocked set
+survives fork and exec), and :class:`StopSignals` unblocks them once its handlers are in:
+a signal held back until then acts at that moment, before the program has started anything.
+
 Nothing here imports rclpy (the virtual bench uses it too).
 """
 
@@ -76,6 +82,24 @@ def signal_name(signum: int) -> str:
         return f'SIGRTMIN+{signum - low}' if low is not None else f'signal {signum}'
 
 
+@contextlib.contextmanager
+def held_stop_signals() -> Iterator[None]:
+    """Block the signals of :func:`stop_signals` in this thread while the block runs.
+
+    A process started inside the block inherits them blocked: one sent to it stays pending
+    until its :class:`StopSignals` is active, instead of interrupting its start-up. Here a
+    signal that arrives meanwhile acts when the block ends.
+    """
+    if not hasattr(signal, 'pthread_sigmask'):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, stop_signals())
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 class StopSignals:
     """While active, each signal of :func:`stop_signals` stops the program once.
 
@@ -83,6 +107,10 @@ class StopSignals:
     KeyboardInterrupt there, so code written for Ctrl-C handles every signal the same way.
     The handlers can only be installed from the main thread; elsewhere (a node run inside
     a test's thread) this does nothing. The previous handlers come back on exit.
+
+    Stop signals the process started with blocked (:func:`held_stop_signals`) are unblocked
+    once the handlers are in; one that was pending acts then: ``on_stop`` is called, or
+    KeyboardInterrupt is raised from the ``with`` statement itself (nothing has started).
     """
 
     def __init__(self, on_stop: Callable[[int], None] | None = None) -> None:
@@ -107,7 +135,21 @@ class StopSignals:
                 self._previous[sig] = signal.signal(sig, self._handle)
             except (OSError, ValueError):    # reserved on this platform
                 continue
+        try:
+            self._release_held()
+        except KeyboardInterrupt:            # a stop that was held back: acts now
+            self.__exit__()
+            raise
         return self
+
+    def _release_held(self) -> None:
+        """Unblock the stop signals this thread has blocked; a pending one is handled
+        inside this call."""
+        if not hasattr(signal, 'pthread_sigmask'):
+            return
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, []) & set(self._previous)
+        if held:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
 
     def __exit__(self, *exc) -> None:
         for sig, handler in self._previous.items():

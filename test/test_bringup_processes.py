@@ -144,6 +144,24 @@ def test_a_node_that_exits_stops_the_whole_graph(tmp_path):
     assert not links.exists() or not any(links.iterdir())
 
 
+def test_nodes_stopped_while_they_still_import_exit_cleanly(tmp_path, monkeypatch):
+    """Ctrl-C right after start reaches every node before its main runs: each one still
+    stops with exit code 0 and no traceback (run_node's nodes and experiment_node's own)."""
+    from scan_ros.graph import EXPERIMENT_NODE, MODEL_NODE
+    from scan_ros.nodes.process_bringup import ProcessGraph
+    monkeypatch.chdir(tmp_path)
+    lines: list[str] = []
+    graph = ProcessGraph((MODEL_NODE, EXPERIMENT_NODE), str(_short_protocol(tmp_path)),
+                         names.DEFAULT_NAMESPACE, say=lines.append)
+    graph.start()
+    clean = graph.stop()
+    output = '\n'.join(lines)
+    assert clean, output
+    assert [(name, code) for name, code, _ in graph.stop_log] == \
+        [('experiment_node', 0), ('model_node', 0)], output
+    assert 'Traceback' not in output
+
+
 @pytest.mark.parametrize('args,message', [
     (('--processes', '--params-file', 'config/sim_rig.yaml'), 'rig sim shares one simulated rig'),
     (('--processes', '--params-file', 'missing.yaml'), 'missing.yaml: no such parameter file'),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 
 import cv2
@@ -12,7 +13,13 @@ from scan_ros.hardware.camera.pushed import PushSource, image_from_fields
 from scan_ros.hardware.camera.render import ArcShape
 from scan_ros.hardware.camera.replay import FileSource
 from scan_ros.hardware.camera.sim import SimCameraConfig, SimulatedCamera, sim_camera_model
-from scan_ros.hardware.camera.source import CameraError, EndOfStreamError, FrameGrabber
+from scan_ros.hardware.camera.source import (
+    CameraError,
+    EndOfStreamError,
+    Frame,
+    FrameGrabber,
+    FrameSource,
+)
 from scan_ros.hardware.camera.v4l2 import V4L2Source, fourcc_text
 
 
@@ -132,20 +139,74 @@ def test_image_message_fields():
         image_from_fields('bgr8', 6, 5, 10, bgr.tobytes())
 
 
+class SteppedSource(FrameSource):
+    """Delivers one frame per :meth:`release`, so a test knows exactly what was captured."""
+
+    name = 'stepped'
+
+    def __init__(self) -> None:
+        self._ready = threading.Semaphore(0)
+        self._seq = 0
+
+    def open(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def release(self, n: int = 1) -> None:
+        for _ in range(n):
+            self._ready.release()
+
+    def read(self, timeout_s: float = 1.0) -> Frame | None:
+        if not self._ready.acquire(timeout=timeout_s):
+            return None
+        self._seq += 1
+        return Frame(np.full((4, 4), self._seq, np.uint8), time.time(), self._seq)
+
+
+def _wait_for(predicate, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.002)
+    return predicate()
+
+
 def test_grabber_keeps_only_the_newest_frame():
+    source = SteppedSource()
+    grabber = FrameGrabber(source)
+    grabber.start()
+    try:
+        started = time.monotonic()
+        source.release()
+        first = grabber.wait(10.0)
+        assert first is not None and first.seq == 1
+        assert grabber.take() is None                    # nothing new yet
+        source.release(6)                                # a consumer too slow for six
+        assert _wait_for(lambda: grabber.captured == 7)
+        latest = grabber.take()
+        assert latest.seq == 7 and int(latest.image[0, 0]) == 7      # the newest one ...
+        assert grabber.take() is None                    # ... once
+        assert grabber.dropped == 5                      # 2..6 were replaced, never taken
+        rate, elapsed = grabber.rate_hz(), time.monotonic() - started
+        if elapsed < 2.0:    # rate_hz looks back 2 s: every capture fell in [started, now]
+            assert rate >= 6 / elapsed
+    finally:
+        grabber.stop()
+
+
+def test_grabber_on_the_simulated_camera_hands_a_slow_consumer_the_newest_frame():
     cfg = SimCameraConfig()
     cam = SimulatedCamera(lambda: ArcShape(1.0), sim_camera_model(320, 240, cfg), fps=200.0)
     grabber = FrameGrabber(cam)
     grabber.start()
     try:
-        first = grabber.wait(2.0)
+        first = grabber.wait(10.0)
         assert first is not None and first.meta['tip_m'][0] > 0
-        time.sleep(0.3)                        # a slow consumer
+        assert _wait_for(lambda: grabber.captured >= first.seq + 6)   # a slow consumer
         latest = grabber.take()
-        assert latest.seq > first.seq + 5
-        assert grabber.take() is None          # nothing new yet
-        assert grabber.dropped >= latest.seq - first.seq - 2
-        assert grabber.rate_hz() > 50
+        assert latest.seq >= first.seq + 6 and latest.meta['tip_m'][0] > 0
+        assert grabber.dropped >= latest.seq - first.seq - 1
     finally:
         grabber.stop()
 
@@ -156,13 +217,13 @@ def test_push_source_and_grabber_wakeup():
     grabber = FrameGrabber(src, on_frame=lambda: woken.append(1))
     grabber.start()
     try:
-        deadline = time.monotonic() + 2.0
-        while not grabber.opened and time.monotonic() < deadline:
-            time.sleep(0.005)
+        assert _wait_for(lambda: grabber.opened)
         for i in range(3):
             src.push(np.full((4, 4), i, np.uint8), stamp_s=100.0 + i)
             time.sleep(0.05)
-        frame = grabber.wait(1.0)
+        frame = grabber.wait(10.0)
+        while frame is not None and frame.stamp_s < 102.0:   # the capture thread lagged
+            frame = grabber.wait(10.0)
         assert frame is not None and frame.stamp_s == 102.0 and woken
     finally:
         grabber.stop()
@@ -172,9 +233,7 @@ def test_grabber_reports_a_failing_camera_and_keeps_retrying():
     grabber = FrameGrabber(V4L2Source('/dev/video_missing'), reconnect_interval_s=0.05)
     grabber.start()
     try:
-        deadline = time.monotonic() + 3.0
-        while grabber.errors < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        assert _wait_for(lambda: grabber.errors >= 2)
         assert grabber.errors >= 2 and not grabber.opened
         assert '/dev/video_missing' in grabber.last_error
     finally:

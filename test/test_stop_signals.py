@@ -215,3 +215,39 @@ def test_sighup_ignored_at_start_stays_ignored():
             assert signal.getsignal(signal.SIGTERM) != signal.SIG_DFL
     finally:
         signal.signal(signal.SIGHUP, previous)
+
+
+def test_a_signal_held_back_at_start_acts_once_the_handlers_are_in():
+    """bringup --processes starts its nodes with the stop signals blocked: one sent while a
+    node still imports waits for its StopSignals, then stops it before anything starts."""
+    import threading
+
+    from scan_ros.stop_signals import StopSignals, held_stop_signals
+    main = threading.main_thread().ident
+    ran = []
+    with held_stop_signals():
+        signal.pthread_kill(main, signal.SIGTERM)       # pending: blocked in this thread
+        time.sleep(0.05)
+        with pytest.raises(KeyboardInterrupt):
+            with StopSignals():
+                ran.append('body')
+        assert ran == []
+    stops = []
+    with held_stop_signals():
+        signal.pthread_kill(main, signal.SIGUSR1)
+        with StopSignals(on_stop=stops.append) as signals:
+            assert stops == [signal.SIGUSR1] and signals.received_name == 'SIGUSR1'
+    assert signal.SIGTERM not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+
+
+def test_a_node_stopped_while_it_imports_exits_cleanly():
+    """The race bringup --processes had: SIGINT before the node's main ran."""
+    from scan_ros.stop_signals import held_stop_signals
+    with held_stop_signals():
+        proc = subprocess.Popen([sys.executable, '-m', 'scan_ros.nodes.model_node'],
+                                cwd=ROOT, env=dict(os.environ), stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+    proc.send_signal(signal.SIGINT)            # long before rclpy is even imported
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, output
+    assert 'Traceback' not in output

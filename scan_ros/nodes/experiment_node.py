@@ -370,8 +370,11 @@ def main(args: list[str] | None = None) -> int:
     """Like scan_ros.nodes.runner.run_node (the same stop signals), but with a multi-threaded
     executor and the context kept up after a signal, so the run's safe stop can publish the
     zero setpoints and call servo/release and torque off."""
-    with StopSignals() as signals:
-        return _main(args, signals)
+    try:
+        with StopSignals() as signals:
+            return _main(args, signals)
+    except KeyboardInterrupt:     # a stop held back while the process started: nothing ran
+        return 0
 
 
 def _main(args: list[str] | None, signals: StopSignals) -> int:

@@ -9,8 +9,10 @@ the processes stage by stage in the safe-stop order (servo_node first: torque of
 virtual bench last), each stage waiting for the one before (SIGINT, then SIGTERM, then
 SIGKILL after the stage's timeout); so do SIGHUP and every other signal that would end
 bringup (:mod:`scan_ros.stop_signals`). A node that exits by itself stops the whole graph the
-same way: a half graph (no servo_node, no tension) is not a bench. No rclpy in this
-process.
+same way: a half graph (no servo_node, no tension) is not a bench. A node stopped before
+its ``main`` runs (still importing) gets the signal once its handlers are in
+(:func:`scan_ros.stop_signals.held_stop_signals`), so it too stops with exit code 0. No
+rclpy in this process.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from pathlib import Path
 
 from scan_ros import graph as node_graph
 from scan_ros.config import ConfigError
-from scan_ros.stop_signals import StopSignals
+from scan_ros.stop_signals import StopSignals, held_stop_signals
 
 Say = Callable[[str], None]
 
@@ -74,9 +76,12 @@ class ProcessGraph:
         for spec in self.specs:
             cmd = node_command(spec, self.params_file, self.namespace, self.autostart,
                                self.ros_args)
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL, text=True, env=env,
-                                    start_new_session=True)
+            # the node starts with the stop signals blocked: stopped while it still imports,
+            # it gets the signal once its StopSignals handlers are in and stops cleanly
+            with held_stop_signals():
+                proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                        stdin=subprocess.DEVNULL, text=True, env=env,
+                                        start_new_session=True)
             self.procs[spec.name] = proc
             pump = threading.Thread(target=self._pump, args=(spec.name, proc.stdout),
                                     name=f'out-{spec.name}', daemon=True)

@@ -65,8 +65,11 @@ def report_signal(program: str, signals: StopSignals) -> None:
 def run_node(program: str, factory: Callable[..., Node], args: list[str] | None = None,
              context=None) -> int:
     """Build the node with ``factory(context=...)``, spin it, clean up on every exit path."""
-    with StopSignals() as signals:
-        return _run(program, factory, args, context, signals)
+    try:
+        with StopSignals() as signals:
+            return _run(program, factory, args, context, signals)
+    except KeyboardInterrupt:     # a stop held back while the process started: nothing ran
+        return 0
 
 
 def _run(program: str, factory: Callable[..., Node], args: list[str] | None, context,
