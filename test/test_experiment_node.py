@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 import time
 
 import pytest
@@ -24,6 +23,7 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 from scan_ros import names
+from scan_ros.nodes.runner import SpinThread, stop_executor
 from scan_ros.recording import read_run_info, read_steps
 
 
@@ -107,17 +107,15 @@ def rig(ros_context, tmp_path):
         ex = MultiThreadedExecutor(num_threads=4, context=ros_context)
         for n in (node, plant, probe):
             ex.add_node(n)
-        thread = threading.Thread(target=ex.spin, daemon=True)
-        thread.start()
+        thread = SpinThread(ex).start()
         made.append((ex, thread, node, plant, probe))
         return node, plant, probe, status
 
     made = []
     yield make
-    from scan_ros.nodes.bringup import stop_executor
     for ex, thread, *nodes in made:
-        stop_executor(ex)
-        thread.join(timeout=5)
+        thread.stop()
+        assert stop_executor(ex) == []
         for n in nodes:
             n.destroy_node()
 

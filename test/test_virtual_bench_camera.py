@@ -19,8 +19,8 @@ from scan_ros.hardware.camera.pushed import image_from_fields
 from scan_ros.hardware.camera.source import Frame
 from scan_ros.hardware.sim.config import SimRigConfig
 from scan_ros.hardware.sim.world import SimulatedRig
-from scan_ros.nodes.bringup import stop_executor
 from scan_ros.nodes.camera_node import CameraNode
+from scan_ros.nodes.runner import stop_executor
 from scan_ros.nodes.sim_rig_node import SimRigNode, image_message
 
 

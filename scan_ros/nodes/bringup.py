@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -92,7 +91,7 @@ class Bringup:
         self._own_context = context is None
         self.context = context or Context()
         self._overrides = overrides or {}
-        self._thread: threading.Thread | None = None
+        self._thread: Any = None     # runner.SpinThread after start()
         self._shut = False
         if self._own_context:
             args = ['--ros-args', '--params-file', str(self.params_file), *(ros_args or [])]
@@ -175,15 +174,8 @@ class Bringup:
     # -- running ------------------------------------------------------------------------------
     def start(self) -> None:
         """Spin the executor in a background thread (for callers that keep the main one)."""
-        self._thread = threading.Thread(target=self._spin, name='bringup', daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
+        from scan_ros.nodes.runner import SpinThread
+        self._thread = SpinThread(self.executor, name='bringup').start()
 
     def spin(self) -> None:
         """Spin in this thread until a stop signal (KeyboardInterrupt) or the context shuts
@@ -209,10 +201,13 @@ class Bringup:
                 exp.shutdown(None)          # the background executor serves its calls
             else:
                 exp.shutdown(executor)
-        if executor is not None:
-            stop_executor(executor)
         if self._thread is not None:
-            self._thread.join(timeout=5.0)
+            self._thread.stop()
+        if executor is not None:
+            from scan_ros.nodes.runner import stop_executor
+            for exc in stop_executor(executor):
+                print(f'bringup: a callback failed while stopping: {type(exc).__name__}: '
+                      f'{exc}', file=sys.stderr)
         # servo first: torque off straight on the bus, whatever ROS is doing
         for name in ('servo_node', 'tension_node', 'camera_node', 'model_node',
                      'experiment_node', 'sim_rig_node'):
@@ -231,22 +226,6 @@ class Bringup:
             set_shared_rig(None)
         if self._own_context:
             rclpy.try_shutdown(context=self.context)
-
-
-def stop_executor(executor: Any, timeout_s: float = 2.0) -> None:
-    """Stop an executor that may be spinning in another thread, without losing callbacks.
-
-    rclpy up to 7.1.x ``Executor.shutdown`` destroys its guard condition without waiting for
-    the callbacks in flight (its wait is skipped), which then fail with InvalidHandle and
-    print "exception was never retrieved" at exit. So: take the nodes off (nothing new is
-    dispatched), wait for the running callbacks, then shut down.
-    """
-    for node in list(executor.get_nodes()):
-        executor.remove_node(node)
-    tracker = getattr(executor, '_work_tracker', None)
-    if tracker is not None:
-        tracker.wait(timeout_s)
-    executor.shutdown(timeout_sec=timeout_s)
 
 
 def _no_signal_handlers():

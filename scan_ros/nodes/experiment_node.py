@@ -48,7 +48,7 @@ from scan_ros.experiments.settings import ExperimentConfig
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, sample_time_s
 from scan_ros.nodes.parameters import declare_config, validate_changes
-from scan_ros.nodes.runner import one_line, report_signal, spin
+from scan_ros.nodes.runner import one_line, report_signal, spin, stop_executor
 from scan_ros.recording import write_run_info
 from scan_ros.stop_signals import StopSignals, say
 
@@ -398,8 +398,10 @@ def _main(args: list[str] | None, signals: StopSignals) -> int:
     finally:
         if node is not None:
             node.shutdown(executor)
+        for exc in stop_executor(executor):     # the callbacks in flight first
+            say(f'experiment_node: a callback failed while stopping: {one_line(exc)}')
+        if node is not None:
             node.destroy_node()
-        executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     return code
 

@@ -12,6 +12,8 @@ rclpy's own signal handlers off: spinning stops, the node shuts down safely, exi
 
 from __future__ import annotations
 
+import threading
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -53,6 +55,66 @@ def spin(executor: Executor) -> None:
             executor.spin_once(timeout_sec=SIGNAL_POLL_S)
     except ShutdownException:
         pass
+
+
+class SpinThread:
+    """Spins an executor in a background thread until :meth:`stop` (unlike
+    ``executor.spin``, it stops without shutting the executor down, so
+    :func:`stop_executor` can then wait for the callbacks it handed out)."""
+
+    def __init__(self, executor: Executor, name: str = 'spin') -> None:
+        self.executor = executor
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> SpinThread:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set() and self.executor.context.ok():
+                self.executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+        except (ShutdownException, ExternalShutdownException):
+            pass
+
+    def is_alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Let the current spin_once return and the thread end (no new callbacks start)."""
+        self._stop.set()
+        self.executor.wake()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+
+
+def stop_executor(executor: Executor, timeout_s: float = 2.0) -> list[BaseException]:
+    """Shut down an executor that no thread spins any more, without breaking the callbacks
+    it has handed out; returns the exceptions those callbacks raised.
+
+    rclpy up to 7.1.x ``Executor.shutdown`` destroys the executor's guard condition at once
+    (its wait for running callbacks is skipped), and a MultiThreadedExecutor's callbacks that
+    are still queued for its thread pool are not counted as running at all. A callback that
+    starts after that fails on the destroyed guard condition (InvalidHandle), which prints
+    "The following exception was never retrieved: cannot use Destroyable ..." when it is
+    garbage-collected. So: take the nodes off, wait until every callback handed out has
+    finished, collect what they raised, then shut down. Whoever spun it must have stopped
+    (:meth:`SpinThread.stop`, or :func:`spin` returned).
+    """
+    for node in list(executor.get_nodes()):
+        executor.remove_node(node)
+    deadline = time.monotonic() + timeout_s
+    handed_out = list(getattr(executor, '_futures', ()))   # MultiThreadedExecutor's queue
+    while not all(task.done() for task in handed_out) and time.monotonic() < deadline:
+        time.sleep(0.005)
+    tracker = getattr(executor, '_work_tracker', None)
+    if tracker is not None:
+        tracker.wait(max(0.0, deadline - time.monotonic()))
+    failed = [exc for task in handed_out if task.done()
+              and (exc := task.exception()) is not None]
+    executor.shutdown(timeout_sec=max(0.0, deadline - time.monotonic()))
+    return failed
 
 
 def report_signal(program: str, signals: StopSignals) -> None:
