@@ -14,10 +14,35 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+
+
+def _claim_domain_id() -> str:
+    """A ROS domain no other test run on this machine holds (an flock held for the life of
+    this process), so parallel runs never see each other's topics; the node processes the
+    tests start inherit it through the environment."""
+    import fcntl
+    import tempfile
+    folder = Path(tempfile.gettempdir())
+    start = os.getpid() % 100
+    for step in range(100):
+        domain = 1 + (start + step) % 100
+        handle = open(folder / f'scan_ros_test_domain_{domain}.lock', 'w')   # noqa: SIM115
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _DOMAIN_LOCKS.append(handle)
+        return str(domain)
+    return str(1 + start)
+
+
+_DOMAIN_LOCKS: list = []
 # Before any DDS participant exists: discovery on this machine only, and a domain of our own
 # so parallel test runs on one machine do not see each other's topics.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+if 'ROS_DOMAIN_ID' not in os.environ:
+    os.environ['ROS_DOMAIN_ID'] = _claim_domain_id()
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 

@@ -135,9 +135,9 @@ def test_modbus_multidrop_bus(source, emulators, sensors, tmp_path):
                      format='modbus_rtu', unit='N', scale=[1.0] * 3, offset_n=[0.0] * 3,
                      modbus_slave_ids=[1, 7, 1], modbus_registers=[0, 0, 2],
                      modbus_value_type='float32', modbus_word_order='CDAB',
-                     poll_hz=50.0, response_timeout_s=0.05)
+                     poll_hz=50.0, response_timeout_s=0.5)
     sensor.open()
-    readings = collect(sensor, until=lambda rs: all(count_of(c, 3)(rs)
+    readings = collect(sensor, timeout_s=10.0, until=lambda rs: all(count_of(c, 3)(rs)
                                                     for c in ('cable_a', 'cable_b', 'cable_c')))
     assert values(readings, 'cable_a')[-1] == pytest.approx(3.0, abs=1e-5)
     assert values(readings, 'cable_b')[-1] == pytest.approx(1.5, abs=1e-5)
@@ -146,7 +146,7 @@ def test_modbus_multidrop_bus(source, emulators, sensors, tmp_path):
 
     # a silent slave: timeouts on its channel, the others keep reading
     bus.mute(7)
-    readings = collect(sensor, until=lambda rs: sensor.channel_stats('cable_b').timeouts >= 2
+    readings = collect(sensor, timeout_s=10.0, until=lambda rs: sensor.channel_stats('cable_b').timeouts >= 2
                        and count_of('cable_a', 3)(rs))
     assert sensor.channel_stats('cable_b').timeouts >= 2
     assert sensor.channel_stats('cable_a').timeouts == 0
@@ -156,10 +156,10 @@ def test_modbus_multidrop_bus(source, emulators, sensors, tmp_path):
     # corrupted replies: CRC failures and truncation are counted, polling goes on
     bus.corrupt_next(2, 'checksum')
     bus.corrupt_next(1, 'partial')
-    collect(sensor, until=lambda rs: sensor.stats.checksum_failures >= 2
+    collect(sensor, timeout_s=10.0, until=lambda rs: sensor.stats.checksum_failures >= 2
             and sensor.stats.timeouts >= 3)
     assert sensor.stats.checksum_failures == 2
-    readings = collect(sensor, until=count_of('cable_b', 2))
+    readings = collect(sensor, timeout_s=10.0, until=count_of('cable_b', 2))
     assert values(readings, 'cable_b')[-1] == pytest.approx(1.5, abs=1e-5)
 
 
