@@ -146,7 +146,8 @@ def test_modbus_multidrop_bus(source, emulators, sensors, tmp_path):
 
     # a silent slave: timeouts on its channel, the others keep reading
     bus.mute(7)
-    readings = collect(sensor, timeout_s=10.0, until=lambda rs: sensor.channel_stats('cable_b').timeouts >= 2
+    readings = collect(sensor, timeout_s=10.0,
+                       until=lambda rs: sensor.channel_stats('cable_b').timeouts >= 2
                        and count_of('cable_a', 3)(rs))
     assert sensor.channel_stats('cable_b').timeouts >= 2
     assert sensor.channel_stats('cable_a').timeouts == 0
