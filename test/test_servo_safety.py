@@ -104,7 +104,8 @@ def test_stale_tension_a_release_lowers_the_hold_for_good(rig_factory):
     assert rig.spin_until(lambda: rig.position(0) < 0.35)
     mark = len(rig.joints)
     rig.publish(names.SERVO_COMMAND, ['servo_a'], [0.45])          # while still releasing
-    rig.spin_for(0.8)
+    assert rig.spin_until(lambda: rig.position(0) < 0.003)
+    rig.spin_for(0.3)                                                # and it stays there
     after = [js.position[0] for js in rig.joints[mark:]]
     assert after and all(b <= a + 0.002 for a, b in zip(after, after[1:], strict=False))
     assert rig.position(0) < 0.003
@@ -282,3 +283,37 @@ def test_a_second_safe_stop_after_a_crash_reports_nothing():
     assert loop.connect() and bus.torque == {1: True, 2: True}
     assert loop.safe_stop() is None and bus.torque == {1: False, 2: False}
     assert loop.safe_stop() is None
+
+
+def test_safe_stop_retries_a_lost_reply_and_switches_every_servo_off():
+    """A status packet lost at the safe stop (a busy PC, a noisy bus) must not leave a servo
+    pulling, nor keep the next servo from being switched off."""
+    from servo_testing import PlantBus
+
+    from scan_ros.control.servo_loop import TORQUE_OFF_ATTEMPTS, ServoLoop, ServoNodeConfig
+    from scan_ros.hardware.interfaces import DeviceError
+
+    class LossyBus(PlantBus):
+        def __init__(self, failures: dict[int, int]) -> None:
+            super().__init__()
+            self.failures = failures            # servo id -> replies lost before one arrives
+
+        def set_torque(self, enabled, servo_ids=None):
+            for sid in servo_ids if servo_ids is not None else self.servo_ids:
+                if not enabled and self.failures.get(sid, 0) > 0:
+                    self.failures[sid] -= 1
+                    raise DeviceError(f'servo {sid} write torque_enable: no status packet')
+                super().set_torque(enabled, [sid])
+
+    cfg = ServoNodeConfig(backend='sim', require_tension=False, torque_on_start=True)
+    bus = LossyBus({1: TORQUE_OFF_ATTEMPTS - 1})
+    loop = ServoLoop(bus, cfg, ['servo_a', 'servo_b'], ['cable_a', 'cable_b'])
+    assert loop.connect() and bus.torque == {1: True, 2: True}
+    assert loop.safe_stop() is None and bus.torque == {1: False, 2: False}
+
+    bus = LossyBus({1: 10 * TORQUE_OFF_ATTEMPTS})      # servo 1 never answers
+    loop = ServoLoop(bus, cfg, ['servo_a', 'servo_b'], ['cable_a', 'cable_b'])
+    assert loop.connect()
+    problem = loop.safe_stop()
+    assert problem == 'torque off failed: servo 1 write torque_enable: no status packet'
+    assert bus.torque[2] is False

@@ -119,7 +119,7 @@ def test_bringup_on_hardware_turns_torque_off_on_sighup(tmp_path):
         proc = _popen(['scan_ros.nodes.bringup', '--params-file', str(params)])
         code, output = _signal_when(proc, lambda: _torque_on(emu), signal.SIGHUP)
         assert code == 0, output
-        assert _torque_off(emu)
+        assert _torque_off(emu), output
     assert 'bringup: SIGHUP: shutting down safely' in output and 'Traceback' not in output
 
 

@@ -57,6 +57,8 @@ FAULT_WORDS = frozenset(
 HOLD, POSITION, TENSION, RELEASE = 'hold', 'position', 'tension', 'release'
 WATCHDOG_MIN_CYCLES = 4     # the bus watchdog must outlast this many cycle periods
 WATCHDOG_LOG_PERIOD_S = 10.0  # a busy PC may trip it often: one log line per this at most
+TORQUE_OFF_ATTEMPTS = 3      # per servo, at the safe stop
+TORQUE_OFF_RETRY_S = 0.02    # between two attempts (a late reply clears meanwhile)
 LATE_WARN_FRACTION = 0.01   # the bus status is WARN while more recent cycles than this are late
 OK, WARN, ERROR = 'OK', 'WARN', 'ERROR'
 
@@ -377,16 +379,32 @@ class ServoLoop:
         problem = None
         try:
             if getattr(self.bus, 'is_open', True):
-                self.bus.set_torque(False)
-                self._torque_off_done = True
+                failed = [f'torque off failed: {exc}' for exc in self._torque_off_each()]
+                self._torque_off_done = not failed
+                problem = '; '.join(failed) or None
             elif self.ever_connected:
                 problem = 'torque off not possible: the bus is disconnected'
-        except DeviceError as exc:
-            problem = f'torque off failed: {exc}'
         finally:
             self.bus.close()
             self.connected = False
         return problem
+
+    def _torque_off_each(self) -> list[DeviceError]:
+        """Torque off servo by servo, each tried up to TORQUE_OFF_ATTEMPTS times (a lost
+        status packet must not leave a servo pulling, nor stop the next one being switched
+        off); the errors of the servos still not confirmed off."""
+        failed = []
+        for dxl_id in self.bus.servo_ids:
+            for attempt in range(TORQUE_OFF_ATTEMPTS):
+                try:
+                    self.bus.set_torque(False, [dxl_id])
+                    break
+                except DeviceError as exc:
+                    if attempt == TORQUE_OFF_ATTEMPTS - 1:
+                        failed.append(exc)
+                    else:
+                        time.sleep(TORQUE_OFF_RETRY_S)
+        return failed
 
     # -- internals -----------------------------------------------------------------------------
 
