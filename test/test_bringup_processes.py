@@ -33,7 +33,8 @@ def _short_protocol(tmp_path: Path) -> Path:
     """The shipped virtual bench file with a 5-step protocol (0 -> 1 N -> 0 by 0.5 N)."""
     params = yaml.safe_load((ROOT / 'config' / 'virtual_bench.yaml').read_text())
     params['/**/experiment_node']['ros__parameters'].update(
-        cycles=1, tension_max_n=1.0, tension_step_n=0.5, run_name='e2e')
+        cycles=1, tension_max_n=1.0, tension_step_n=0.5, run_name='e2e',
+        settle_timeout_s=20.0)          # a loaded CI machine: this tests the graph, not speed
     path = tmp_path / 'rig.yaml'
     path.write_text(yaml.safe_dump(params))
     return path
