@@ -35,6 +35,7 @@ setup(
             'camera_calibrate = scan_ros.cli.camera_calibrate:main',
             'tension_node = scan_ros.nodes.tension_node:main',
             'servo_node = scan_ros.nodes.servo_node:main',
+            'shape_controller_node = scan_ros.nodes.shape_controller_node:main',
         ],
     },
 )

@@ -118,3 +118,14 @@ bringup:
     require_tension: true
     torque_on_start: false
 # --- end of servo_node ---
+
+# --- shape_controller_node (owner: shape control; docs/interfaces.md "shape_controller_node") ---
+# Idle until a goal arrives on bending/goal or tip/goal; then it sends tension setpoints.
+/**/shape_controller_node:
+  ros__parameters:
+    max_tension_n: 9.0          # below servo_node's tension_limit_n (10 N)
+    pretension_n: 0.0
+    rate_hz: 25.0
+    feedback: true
+    estimate: true
+# --- end of shape_controller_node ---

@@ -18,7 +18,8 @@ from launch import LaunchDescription
 
 PACKAGE = 'scan_ros'
 # executables (console_scripts of setup.py), started in this order
-EXECUTABLES = ('tension_node', 'servo_node', 'camera_node', 'model_node', 'experiment_node')
+EXECUTABLES = ('tension_node', 'servo_node', 'camera_node', 'model_node',
+               'shape_controller_node', 'experiment_node')
 PARAMETER_FILES = ('real_rig.yaml',)   # in config/; the first is the default params_file
 
 

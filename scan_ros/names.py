@@ -48,6 +48,15 @@ CAMERA_DEBUG_IMAGE = 'camera/debug_image/compressed'  # sensor_msgs/CompressedIm
 
 # simulated rig
 SIM_TIP_WRENCH = 'sim/tip_wrench'         # geometry_msgs/WrenchStamped: force applied by the rig
+SIM_TIP = 'sim/tip'                       # geometry_msgs/PoseStamped: the true tip (world state)
+
+# shape_controller_node
+BENDING_GOAL = 'bending/goal'             # std_msgs/Float64: bending angle goal [rad]
+TIP_GOAL = 'tip/goal'                     # geometry_msgs/PointStamped: tip goal [m], base frame
+SHAPE_STATUS = 'shape_controller/status'  # std_msgs/String (JSON: mode, goal, error, ...)
+SHAPE_FEEDBACK = 'shape_controller/enable_feedback'  # std_srvs/SetBool: closed loop or not
+SHAPE_STOP = 'shape_controller/stop'      # std_srvs/Trigger: drop the goal, send nothing
+SHAPE_RESET = 'shape_controller/reset'    # std_srvs/Trigger: stop, back to the nominal model
 
 # experiment_node
 EXPERIMENT_STATUS = 'experiment/status'   # std_msgs/String (JSON: protocol, step, of, eta_s)

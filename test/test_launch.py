@@ -118,9 +118,11 @@ def test_every_node_section_of_the_rig_files_is_valid(name):
     from scan_ros.nodes.camera_node import CameraNodeConfig
     from scan_ros.nodes.model_node import ModelNodeConfig
     from scan_ros.nodes.servo_node import ServoNodeConfig
+    from scan_ros.nodes.shape_controller_node import ShapeControllerNodeConfig
     path = ROOT / 'config' / name
     classes = {'tension_node': TensionNodeConfig, 'servo_node': ServoNodeConfig,
-               'camera_node': CameraNodeConfig, 'model_node': ModelNodeConfig}
+               'camera_node': CameraNodeConfig, 'model_node': ModelNodeConfig,
+               'shape_controller_node': ShapeControllerNodeConfig}
     consts = _constants(ast.parse(LAUNCH.read_text()))
     for node in consts['EXECUTABLES']:
         if node == 'experiment_node':

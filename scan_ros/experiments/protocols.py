@@ -1,8 +1,11 @@
-"""The paper's experiments (Section III) as lists of steps: free bending and stiffness.
+"""The experiments as lists of steps: the paper's free bending and stiffness (Section III),
+and ``tip_targets`` (commanding the shape through shape_controller_node).
 
 Pure logic, no rclpy. A :class:`Step` says what the rig must hold during it (the tension
 setpoint of each cable, the lateral tip force) and how the model should treat it
-(``sliding``: +1 while the cable is being pulled, -1 while it is released).
+(``sliding``: +1 while the cable is being pulled, -1 while it is released). A tip_targets
+step holds a bending-angle goal instead (``extra``: ``goal_rad``, ``feedback``, ``kind``
+'target' or 'sinusoid', ``phase``), run by :mod:`scan_ros.experiments.tip_targets`.
 """
 
 from __future__ import annotations
@@ -15,7 +18,8 @@ from scan_ros.config import ConfigError, setting
 
 FREE_BENDING = 'free_bending'
 STIFFNESS = 'stiffness'
-PROTOCOLS = (FREE_BENDING, STIFFNESS)
+TIP_TARGETS = 'tip_targets'
+PROTOCOLS = (FREE_BENDING, STIFFNESS, TIP_TARGETS)
 
 
 @dataclass
@@ -40,6 +44,28 @@ class ProtocolConfig:
                                      low=-1.0, high=1.0)
     stiffness_tensions_n: list = setting(
         [0.0, 2.0], 'cable tension held during each lateral-force series [N]')
+    # tip targets: bending-angle goals both ways across the workspace, then a sinusoid
+    target_max_rad: float = setting(
+        2.618, 'tip_targets: largest bending-angle goal, each way (150 deg) [rad]',
+        low=0.0, high=4.0)
+    target_step_rad: float = setting(
+        0.5236, 'tip_targets: step between goals (30 deg) [rad]', low=0.01, high=4.0)
+    open_loop: bool = setting(
+        True, 'tip_targets: also run the goals feedforward only (first), for comparison')
+    sinusoid_amplitude_rad: float = setting(
+        1.5708, 'tip_targets: amplitude of the sinusoidal bending goal (90 deg); 0 = none '
+        '[rad]', low=0.0, high=4.0)
+    sinusoid_frequency_hz: float = setting(
+        0.05, 'tip_targets: frequency of the sinusoidal goal [Hz]', low=0.001, high=5.0)
+    sinusoid_periods: float = setting(
+        1.0, 'tip_targets: periods of the sinusoid (it starts at -amplitude, at rest)',
+        low=0.1, high=100.0)
+    sinusoid_rate_hz: float = setting(
+        50.0, 'tip_targets: bending goals sent per second during the sinusoid',
+        low=1.0, high=500.0)
+    target_band_m: float = setting(
+        1e-4, "tip_targets: a goal's settle time ends when the tip comes within this of the "
+        'goal and stays [m]', low=1e-6, high=0.01)
 
     def check(self) -> None:
         """Cross-field checks the per-field ranges cannot express (raises ConfigError)."""
@@ -54,6 +80,9 @@ class ProtocolConfig:
         if any(t < 0 or t > 10 for t in self.stiffness_tensions_n):
             raise ConfigError('stiffness_tensions_n: tensions must lie in 0 - 10 N, got '
                               f'{self.stiffness_tensions_n}')
+        if self.protocol == TIP_TARGETS and self.target_step_rad > self.target_max_rad > 0:
+            raise ConfigError(f'target_step_rad ({self.target_step_rad}) is above '
+                              f'target_max_rad ({self.target_max_rad})')
 
 
 @dataclass
@@ -130,9 +159,48 @@ def stiffness_steps(cfg: ProtocolConfig) -> list[Step]:
     return steps
 
 
+def target_angles(cfg: ProtocolConfig) -> list[float]:
+    """0 -> +max -> -max -> 0 by ``target_step_rad``: every goal is reached once pulling
+    away from straight and once releasing toward it, on both sides [rad]."""
+    up = levels(0.0, cfg.target_max_rad, cfg.target_step_rad) if cfg.target_max_rad > 0 \
+        else [0.0]
+    down = [-a for a in up[1:]]
+    return up + up[-2::-1] + down + down[-2::-1] + [0.0]
+
+
+def tip_targets_steps(cfg: ProtocolConfig) -> list[Step]:
+    """The goals feedforward only (``open_loop``), the same goals closed loop, then the
+    sinusoid (a closed-loop goal at -amplitude first, where it starts at rest). Each phase
+    starts from the nominal model (``extra['reset']``)."""
+    cfg.check()
+    steps: list[Step] = []
+
+    def add(label: str, **extra) -> None:
+        steps.append(Step(index=len(steps), protocol=TIP_TARGETS, label=label, tensions_n={},
+                          cycle=len({s.extra['phase'] for s in steps} | {extra['phase']}),
+                          extra=extra))
+
+    phases = ([('open_loop', False)] if cfg.open_loop else []) + [('closed_loop', True)]
+    for phase, feedback in phases:
+        for k, angle in enumerate(target_angles(cfg)):
+            add(f'{phase.split("_")[0]}_{math.degrees(angle):+04.0f}deg', goal_rad=angle,
+                feedback=feedback, kind='target', phase=phase, reset=k == 0)
+    amplitude = cfg.sinusoid_amplitude_rad
+    if amplitude > 0:
+        add(f'sine_start_{-math.degrees(amplitude):+04.0f}deg', goal_rad=-amplitude,
+            feedback=True, kind='target', phase='sinusoid_start', reset=False)
+        add(f'sine_{math.degrees(amplitude):.0f}deg_{cfg.sinusoid_frequency_hz:g}Hz',
+            goal_rad=-amplitude, feedback=True, kind='sinusoid', phase='sinusoid',
+            reset=False, amplitude_rad=amplitude, frequency_hz=cfg.sinusoid_frequency_hz,
+            periods=cfg.sinusoid_periods, rate_hz=cfg.sinusoid_rate_hz)
+    return steps
+
+
 def build_steps(cfg: ProtocolConfig) -> list[Step]:
     if cfg.protocol == FREE_BENDING:
         return free_bending_steps(cfg)
     if cfg.protocol == STIFFNESS:
         return stiffness_steps(cfg)
+    if cfg.protocol == TIP_TARGETS:
+        return tip_targets_steps(cfg)
     raise ConfigError(f'protocol {cfg.protocol!r} is not one of {", ".join(PROTOCOLS)}')

@@ -28,6 +28,7 @@ import numpy as np
 
 from scan_ros import names
 from scan_ros.experiments import report_plots as plots
+from scan_ros.experiments import tip_report
 from scan_ros.experiments.report_plots import ModelLabel, steps_text
 from scan_ros.model import ScanModel, SolveError, load_parameters
 from scan_ros.model.parameters import ManipulatorParameters
@@ -42,6 +43,7 @@ PAPER_LATERAL = {0.0: {0.3: 23.87, 0.4: 26.61}, 2.0: {0.3: 19.95}}   # tension -
 PAPER_LATERAL_STIFFNESS_MM_PER_N = 66.53
 FREE_BENDING = 'free_bending'
 STIFFNESS = 'stiffness'
+TIP_TARGETS = 'tip_targets'
 CABLE_A, CABLE_B = names.CABLE_NAMES
 PLOTS = ('tip_paths.png', 'tip_error.png', 'loading_unloading.png', 'lateral_force.png')
 
@@ -321,6 +323,8 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
     start = params or load_parameters()
     free = [r for r in rows if r.get('protocol') == FREE_BENDING]
     stiff = [r for r in rows if r.get('protocol') == STIFFNESS]
+    tips = [r for r in rows if r.get('protocol') == TIP_TARGETS]
+    paper = bool(free or stiff or not tips)      # the paper's plots (not for tip_targets alone)
     summary: dict[str, Any] = {
         'runs': [str(r) for r in runs], 'steps': len(rows),
         'free_bending_steps': len(free), 'stiffness_steps': len(stiff),
@@ -334,7 +338,7 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
         'starting_parameters': {'youngs_modulus_pa': start.youngs_modulus_pa,
                                 'friction_coefficient': start.friction_coefficient},
         'topics': _topic_counts(runs),
-        'plots': list(PLOTS),
+        'plots': list(PLOTS) if paper else [],
     }
     truth = _truth(infos)
     if truth:
@@ -384,9 +388,25 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
                                      np.array([tension(r, CABLE_A) for r in free]), tips_fit,
                                      fitted_mask, fitted_label)
         models.insert(0, (fitted_label, fitted))
-    else:
+    elif paper:
         for name in PLOTS[:3]:
             plots.placeholder(out / name, 'no free-bending steps in this report')
+    if paper:
+        _lateral_summary(summary, infos, stiff, models, out)
+    if tips:
+        summary['tip_targets_steps'] = len(tips)
+        summary.update(tip_report.tip_targets_summary(tips, infos, out))
+        summary['plots'] += list(tip_report.PLOTS)
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2, sort_keys=True) + '\n',
+                                      encoding='utf-8')
+    (out / 'summary.md').write_text(summary_markdown(summary), encoding='utf-8')
+    return out
+
+
+def _lateral_summary(summary: dict[str, Any], infos: list[dict[str, Any]],
+                     stiff: list[dict[str, Any]],
+                     models: list[tuple[ModelLabel, ManipulatorParameters]], out: Path) -> None:
+    """lateral_force.png and the stiffness figures of the summary."""
     direction = 1.0
     for info in infos:
         direction = float((info.get('protocol_config') or {}).get('force_direction', direction))
@@ -402,10 +422,6 @@ def make_report(run_dirs: list[str | os.PathLike], out_dir: str | os.PathLike | 
             f, d = max(series)
             stiffness[f'{t:g}'] = d * 1e3 / f
     summary['lateral_stiffness_mm_per_n'] = stiffness
-    (out / 'summary.json').write_text(json.dumps(summary, indent=2, sort_keys=True) + '\n',
-                                      encoding='utf-8')
-    (out / 'summary.md').write_text(summary_markdown(summary), encoding='utf-8')
-    return out
 
 
 def _exclusion_text(excluded: dict[str, int]) -> str:
@@ -505,7 +521,10 @@ def summary_markdown(s: dict[str, Any]) -> str:
                   "steps, so compare it with the fitted steps' row. It prints "
                   '1.074 % ± 0.064 % for 0.41 ± 0.24 mm; 0.41/38 is 1.08 % and 0.24/38 is '
                   '0.63 %, so its percentage spread looks mistyped.', '']
-    lines += _lateral_markdown(s)
+    if 'lateral' in s:
+        lines += _lateral_markdown(s)
+    if 'closed_loop_tip_error_mm' in s:
+        lines += tip_report.summary_markdown(s)
     lines += ['## Plots', ''] + [f'- [{p}]({p})' for p in s['plots']] + ['']
     if s.get('topics'):
         lines += ['## Recorded topics', '', '| topic | messages |', '|---|---|']

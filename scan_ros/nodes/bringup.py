@@ -28,7 +28,8 @@ from scan_ros import names
 from scan_ros.config import ConfigError, config_path, load_section, setting
 
 RIGS = ('sim', 'hardware')
-NODES = ('tension_node', 'servo_node', 'camera_node', 'model_node', 'experiment_node')
+NODES = ('tension_node', 'servo_node', 'camera_node', 'model_node', 'shape_controller_node',
+         'experiment_node')
 
 
 @dataclass
@@ -141,6 +142,10 @@ class Bringup:
         if 'model_node' in wanted:
             from scan_ros.nodes.model_node import ModelNode
             self.nodes['model_node'] = ModelNode(**self._kwargs('model_node'))
+        if 'shape_controller_node' in wanted:
+            from scan_ros.nodes.shape_controller_node import ShapeControllerNode
+            self.nodes['shape_controller_node'] = ShapeControllerNode(
+                **self._kwargs('shape_controller_node'))
         if 'experiment_node' in wanted:
             from scan_ros.nodes.experiment_node import ExperimentNode
             node = ExperimentNode(**self._kwargs('experiment_node'))
@@ -196,8 +201,8 @@ class Bringup:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         # servo first: torque off straight on the bus, whatever ROS is doing
-        for name in ('servo_node', 'tension_node', 'camera_node', 'model_node',
-                     'experiment_node', 'sim_rig_node'):
+        for name in ('servo_node', 'shape_controller_node', 'tension_node', 'camera_node',
+                     'model_node', 'experiment_node', 'sim_rig_node'):
             node = self.nodes.get(name)
             if node is None:
                 continue

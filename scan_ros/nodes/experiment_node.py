@@ -37,7 +37,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from scan_ros import names
 from scan_ros.config import ConfigError, check_value, field_info
-from scan_ros.experiments.protocols import ProtocolConfig, Step, build_steps
+from scan_ros.experiments.protocols import TIP_TARGETS, ProtocolConfig, Step, build_steps
 from scan_ros.experiments.runner import (
     ExperimentAbortedError,
     Progress,
@@ -45,10 +45,12 @@ from scan_ros.experiments.runner import (
     SettleConfig,
 )
 from scan_ros.experiments.settings import ExperimentConfig
+from scan_ros.experiments.tip_targets import TipTargetsRunner
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, sample_time_s
 from scan_ros.nodes.parameters import declare_config, validate_changes
 from scan_ros.nodes.runner import one_line
+from scan_ros.nodes.shape_io import ShapeLinks, ShapeRosRigIO
 from scan_ros.recording import write_run_info
 
 
@@ -108,6 +110,7 @@ class ExperimentNode(Node):
                                            callback_group=self._clients_group)
         self.torque_client = self.create_client(SetBool, names.SERVO_TORQUE,
                                           callback_group=self._clients_group)
+        self.shape_links = ShapeLinks(self, data)   # tip_targets: the controller, the truth
         self._diag = diag.DiagnosticsPublisher(self)
         self.create_timer(self.config.status_period_s, self._tick, callback_group=control)
         self.create_timer(1.0, self._publish_diagnostics, callback_group=control)
@@ -248,7 +251,8 @@ class ExperimentNode(Node):
             'experiment': asdict(self.config), 'protocol_config': asdict(self.protocol_config),
             'settle': asdict(self.settle_config), 'steps': len(steps),
             'step_labels': [s.label for s in steps], **self.run_info_extra}
-        io = RosRigIO(self, run_dir, steps)
+        tip_targets = self.protocol_config.protocol == TIP_TARGETS
+        io = (ShapeRosRigIO if tip_targets else RosRigIO)(self, run_dir, steps)
         try:
             run_dir.mkdir(parents=True, exist_ok=False)
             write_run_info(run_dir, info)
@@ -258,8 +262,10 @@ class ExperimentNode(Node):
             io.wait_ready()
             if self.config.enable_torque:
                 io.call_torque(True)
-            runner = ProtocolRunner(steps, io, self.settle_config)
-            runner.run()
+            if tip_targets:
+                TipTargetsRunner(steps, io, self.settle_config).run()
+            else:
+                ProtocolRunner(steps, io, self.settle_config).run()
             info['state'] = 'finished'
         except ExperimentAbortedError:
             info['state'] = 'aborted'

@@ -1,7 +1,9 @@
 """sim_rig_node: the simulated rig's ROS face: the XYZ stage's tip force, and its health.
 
-It applies ``sim/tip_wrench`` (geometry_msgs/WrenchStamped in ``scan_base``) to the rig and
-reports the world on /diagnostics (true tensions, bending, model failures). In-process it
+It applies ``sim/tip_wrench`` (geometry_msgs/WrenchStamped in ``scan_base``) to the rig,
+publishes the true tip (``sim/tip``: position, and the bending angle as the rotation about
++y, at ``truth_rate_hz``; what experiments score a simulated run against) and reports the
+world on /diagnostics (true tensions, bending, model failures). In-process it
 uses the process's shared rig (the one the ``sim`` backends drive); with ``virtual_bench``
 true it also exposes the rig's devices on pseudo-terminals, like the ``virtual_bench``
 executable, so the experiments can load the tip of a virtual bench over ROS.
@@ -13,7 +15,7 @@ import math
 import sys
 from dataclasses import dataclass
 
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.node import Node
 
 from scan_ros import names
@@ -35,6 +37,8 @@ class SimRigNodeConfig:
     max_tip_force_n: float = setting(2.0, 'wrenches with a larger force, or not in scan_base, '
                                      'are refused [N]',
                                      low=0.0, high=100.0)
+    truth_rate_hz: float = setting(25.0, 'sim/tip (the true tip) per second; 0 = none',
+                                   low=0.0, high=1000.0, read_only=True)
 
 
 class SimRigNode(Node):
@@ -58,6 +62,9 @@ class SimRigNode(Node):
         self.refused = 0
         self.last_refusal = ''
         self.create_subscription(WrenchStamped, names.SIM_TIP_WRENCH, self._on_wrench, 10)
+        self._truth_pub = self.create_publisher(PoseStamped, names.SIM_TIP, 10)
+        if self.config.truth_rate_hz > 0:
+            self.create_timer(1.0 / self.config.truth_rate_hz, self._publish_truth)
         self.diagnostics = diag.DiagnosticsPublisher(self)
         self.create_timer(1.0, self._publish_diagnostics)
 
@@ -74,6 +81,17 @@ class SimRigNode(Node):
         else:
             self.rig.set_tip_force((f.x, f.y, f.z), m.y)
             self.wrenches += 1
+
+    def _publish_truth(self) -> None:
+        shape = self.rig.shape()
+        msg = PoseStamped()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = names.BASE_FRAME
+        x, y, z = (float(v) for v in shape.tip_position_m)
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = x, y, z
+        half = 0.5 * shape.bending_angle_rad
+        msg.pose.orientation.y, msg.pose.orientation.w = math.sin(half), math.cos(half)
+        self._truth_pub.publish(msg)
 
     def _refuse(self, reason: str) -> None:
         self.refused += 1

@@ -125,6 +125,7 @@ class SimulatedCamera(FrameSource):
                 time.sleep(wait)
             period = 1.0 / self.fps
             self._next_due = max(self._next_due + period, time.monotonic() - period)
+        captured = time.time()     # the moment the shape is taken (rendering comes after)
         try:
             shape = self.shape_source()
             frames = frames_of(shape)
@@ -138,7 +139,7 @@ class SimulatedCamera(FrameSource):
             image = self.renderer.render_empty(self._seq)
         else:
             image = self.renderer.render(frames, self._seq, occluders)
-        return Frame(image, time.time(), self._seq, {'tip_m': frames[-1][:3, 3].copy()})
+        return Frame(image, captured, self._seq, {'tip_m': frames[-1][:3, 3].copy()})
 
     def set_occluders(self, occluders: Sequence[Occluder]) -> None:
         with self._lock:
