@@ -11,8 +11,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.csv')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
+        ('share/' + PACKAGE + '/urdf', glob('urdf/*.urdf')),       # scan_model urdf
+        ('share/' + PACKAGE + '/rviz', glob('rviz/*.rviz')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -35,6 +37,7 @@ setup(
             'camera_calibrate = scan_ros.cli.camera_calibrate:main',
             'tension_node = scan_ros.nodes.tension_node:main',
             'servo_node = scan_ros.nodes.servo_node:main',
+            'servo_scan = scan_ros.cli.servo_scan:main',
             'shape_controller_node = scan_ros.nodes.shape_controller_node:main',
         ],
     },

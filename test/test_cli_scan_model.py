@@ -61,7 +61,7 @@ def test_calibrate_csv(tmp_path):
 @pytest.mark.parametrize('args, message', [
     (('predict', '--tension', '-1'), '>= 0 N'),
     (('predict', '--tension', 'abc'), 'must be a number'),
-    (('predict', '--tension', '300'), 'did not converge'),
+    (('predict', '--tension', '1e6'), 'did not converge'),
     (('calibrate', '/nonexistent.csv'), 'no such file'),
     (('predict', '--params', '/nonexistent.yaml'), 'no such file'),
 ])
@@ -102,28 +102,29 @@ def one_line_error(proc, code, *fragments):
 
 # -- results beyond the strain limit (issue 9 item 10) ---------------------------------------
 def test_overstrained_prediction_is_flagged_and_exits_4():
-    proc = run('predict', '--tension', '100', '--json', check=False)
+    proc = run('predict', '--tension', '30', '--json', check=False)
     one_line_error(proc, 4, 'strain limit', '--allow-overstrain')
     out = json.loads(proc.stdout)                 # still printed, flagged
     assert out['over_strain_limit'] is True and out['strain_limit'] == 0.05
-    assert out['peak_strain'] > 0.2
-    allowed = run('predict', '--tension', '100', '--json', '--allow-overstrain')
+    assert out['peak_strain'] > 0.08
+    allowed = run('predict', '--tension', '30', '--json', '--allow-overstrain')
     assert json.loads(allowed.stdout)['over_strain_limit'] is True
-    text = run('predict', '--tension', '100', '--allow-overstrain').stdout
+    text = run('predict', '--tension', '30', '--allow-overstrain').stdout
     assert 'OVER THE STRAIN LIMIT' in text
-    # an absurd axial tip force converges to a nonsense shape: flagged the same way
-    one_line_error(run('predict', '--tip-force-z', '1e6', check=False), 4, 'strain limit')
+    # an absurd axial tip force converges to a nonsense shape (beams stretched to 1.2 m):
+    # flagged the same way
+    one_line_error(run('predict', '--tip-force-z', '1e5', check=False), 4, 'strain limit')
     normal = json.loads(run('predict', '--tension', '7', '--json').stdout)
     assert normal['over_strain_limit'] is False
 
 
 def test_sweep_and_compare_flag_overstrain():
-    proc = run('sweep', '--stop', '100', '--step', '50', '--csv', check=False)
+    proc = run('sweep', '--stop', '40', '--step', '20', '--csv', check=False)
     one_line_error(proc, 4, 'strain limit')
     rows = [line.split(',') for line in proc.stdout.strip().splitlines()]
     assert rows[0][-1] == 'over_strain_limit'
     assert [r[-1] for r in rows[1:]] == ['0', '1', '1']
-    assert run('sweep', '--stop', '100', '--step', '50', '--allow-overstrain').returncode == 0
+    assert run('sweep', '--stop', '40', '--step', '20', '--allow-overstrain').returncode == 0
     big = run('compare', '--moment', '0.05', '--json', check=False)
     one_line_error(big, 4, 'strain limit')
     assert json.loads(big.stdout)['scan']['over_strain_limit'] is True
@@ -196,6 +197,10 @@ GOOD_ROWS = '1.0,0.0090,0.0420\n2.0,0.0170,0.0390\n3.0,0.0240,0.0330\n'
     ('tension_a_n,tip_x_m,tip_z_m\n1.0,abc,0.042\n' + GOOD_ROWS, ('line 2', 'not a number')),
     ('tension_a_n,tip_x_m,tip_z_m\n1.0,nan,0.042\n' + GOOD_ROWS, ('line 2', 'finite')),
     ('tension_a_n\n1.0\n2.0\n', ('nothing measured',)),
+    ('tension_a_n,tip_force_x_n,tip_displacement_m\n0,0.3,0.024\n0,0,0.02\n',
+     ('line 3', 'needs a lateral tip force')),
+    ('tension_a_n,tip_force_x_n,tip_displacement_m\n0,0.3,23.87\n0,0.4,26.61\n',
+     ('line 2', 'metres')),
 ])
 def test_calibrate_csv_mistakes_are_one_line(tmp_path, text, fragments):
     path = tmp_path / 'data.csv'
@@ -255,3 +260,22 @@ def test_inverse_tip_projects_and_predict_agrees():
 ])
 def test_inverse_refusals_are_one_line(args, fragments):
     one_line_error(run('inverse', *args, check=False), 2, *fragments)
+
+
+def test_calibrate_the_papers_points():
+    """Mixed samples: the free-bending angle and the lateral-force displacements."""
+    from scan_ros.config import config_path
+    data = str(config_path('paper_points.csv'))
+    out = json.loads(run('calibrate', data, '--fit', 'modulus,radius', '--json').stdout)
+    assert out['fitted'] == ['youngs_modulus', 'cable_radius'] and out['free'] == []
+    assert out['friction_coefficient'] == 0.08                       # kept
+    angle, low, high = (p for p in out['predicted'])
+    assert math.degrees(angle['bending_angle_rad']) == pytest.approx(172.0, abs=0.05)
+    assert low['tip_displacement_m'] == pytest.approx(0.02387, rel=0.02)
+    assert high['tip_displacement_m'] == pytest.approx(0.02661, rel=0.02)
+    assert out['mean_tip_error_m'] is None                           # no tips measured
+    text = run('calibrate', data, '--fit', 'modulus,friction,radius').stdout
+    assert 'do not determine friction and cable_radius separately' in text
+    assert 'tip displacement' in text and 'measured 23.87' in text
+    one_line_error(run('calibrate', data, '--fit', 'modulus,stiffness', check=False), 2,
+                   '--fit takes')

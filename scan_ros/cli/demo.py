@@ -6,12 +6,13 @@ then calibration and the report.
     python -m scan_ros.cli.demo --protocol tip_targets [--json]   # commanding the shape
 
 Everything runs in this process through bringup: one simulated rig (whose manipulator is
-made to differ from the nominal model, as a real one does: --true-modulus-gpa,
---true-friction) behind the simulated servos, load cells and camera; the servo node's
-tension controller follows the protocol's setpoints, the camera tracks the tip, the model
-node predicts it and the experiment node records every topic and one row per step. The
-recorded run is then calibrated (E and friction) and reported. Ctrl-C aborts cleanly: the
-rig is left safe and the partial recording stays readable.
+made to differ from the nominal model, as a real one does: by default E 10 % below the
+model file's, friction 0.10 against 0.08; --true-modulus-gpa, --true-friction) behind the
+simulated servos, load cells and camera; the servo node's tension controller follows the
+protocol's setpoints, the camera tracks the tip, the model node predicts it and the
+experiment node records every topic and one row per step. The recorded run is then
+calibrated (E and friction) and reported. Ctrl-C aborts cleanly: the rig is left safe and
+the partial recording stays readable.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+TRUE_MODULUS_FRACTION = 0.9   # the simulated manipulator's E against the model file's
 
 # The demo's simulated camera: a smaller image at a lower rate than the camera node's sim
 # defaults, so the whole protocol fits the 2-minute budget on a 2-core machine (the tip is
@@ -70,8 +73,8 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
              log_level: str = 'warn') -> DemoResult:
     """A protocol on the simulated rig (free bending by default), then the report.
 
-    The simulated manipulator's E and friction default to 60 GPa and 0.10 for free bending
-    and to the nominal file's x0.9 and x1.5 for tip_targets.
+    The simulated manipulator's E and friction default to ``TRUE_MODULUS_FRACTION`` of the
+    model file's E and 0.10 for free bending, to the file's x0.9 and x1.5 for tip_targets.
     """
     from scan_ros.experiments.report import make_report
     from scan_ros.nodes.bringup import Bringup
@@ -80,7 +83,9 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
     if protocol == TIP_TARGETS:
         default_e, default_mu = tip_targets_truth()
     else:
-        default_e, default_mu = 60e9, 0.10
+        from scan_ros.model import load_parameters
+        default_e = TRUE_MODULUS_FRACTION * load_parameters().youngs_modulus_pa
+        default_mu = 0.10
     true_modulus_pa = default_e if true_modulus_pa is None else true_modulus_pa
     true_friction = default_mu if true_friction is None else true_friction
     exp_params: dict[str, Any] = {
@@ -202,11 +207,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--max-tension', type=float, default=4.0, help='top tension [N]')
     parser.add_argument('--step', type=float, default=0.5, help='tension step [N]')
     parser.add_argument('--true-modulus-gpa', type=float, default=None,
-                        help="the simulated manipulator's Young's modulus [GPa] (default: 60; "
-                        "tip_targets: the nominal -10 %%)")
+                        help="the simulated manipulator's Young's modulus [GPa] (default: "
+                             f"{TRUE_MODULUS_FRACTION:.0%} of the model file's; tip_targets: "
+                             f"{TIP_TARGETS_TRUTH['youngs_modulus']:.0%})")
     parser.add_argument('--true-friction', type=float, default=None,
                         help="the simulated manipulator's knot friction (default: 0.10; "
-                        'tip_targets: the nominal x1.5)')
+                        'tip_targets: the model file\'s x1.5)')
     parser.add_argument('--no-report', action='store_true', help='skip calibration and report')
     parser.add_argument('--log-level', default='warn', choices=('debug', 'info', 'warn', 'error'),
                         help="the nodes' log level (default: warn)")
@@ -228,8 +234,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run_demo(args.output, cycles=args.cycles, max_tension_n=args.max_tension,
                           step_n=args.step, protocol=args.protocol,
-                          true_modulus_pa=None if args.true_modulus_gpa is None
-                          else args.true_modulus_gpa * 1e9,
+                          true_modulus_pa=(None if args.true_modulus_gpa is None
+                                           else args.true_modulus_gpa * 1e9),
                           true_friction=args.true_friction, report=not args.no_report,
                           log_level=args.log_level)
     except KeyboardInterrupt:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -98,6 +98,22 @@ class ShapeMap:
             ta, tb = case.tensions(float(u))
             shape = model.solve(ta, tb, sliding=slide, initial=shape)
             shapes.append(shape)
+        if end.reason == 'strain_limit' and shapes[-1].max_peak_strain > self.strain_limit:
+            # the end's own bisection is looser than the limit: back off onto it
+            lo, hi = float(us[-2]), float(us[-1])
+            good = shapes[-2]
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                ta, tb = case.tensions(mid)
+                trial = model.solve(ta, tb, sliding=slide, initial=good)
+                if trial.max_peak_strain <= self.strain_limit:
+                    lo, good = mid, trial
+                else:
+                    hi = mid
+                if hi - lo < 1e-9:
+                    break
+            us[-1], shapes[-1] = lo, good
+            end = replace(end, u_n=lo, angle_rad=float(good.bending_angle_rad))
         return us, shapes, end
 
     def _curve(self, model: ScanModel, inverse: InverseModel, branch: int,

@@ -11,9 +11,10 @@ tension). Each sample measures one or more of
 
 * the tip in the bending plane (``tip_x_m``, ``tip_z_m``: the camera's tracked tip);
 * the bending angle (``bending_angle_rad``: e.g. the paper's 172 deg at 7 N);
-* the tip displacement (``tip_displacement_m``): the in-plane distance of the tip from where
-  it is under the same tensions without the tip force. This is how the paper reports the
-  stiffness test (Sec. III-C, see :mod:`scan_ros.model`).
+* the tip displacement (``tip_displacement_m``) under a lateral tip force: how far the tip
+  moved along the force (scan_base x, positive with the force) from where it is under the
+  same tensions without it. This is the paper's stiffness-test figure (Sec. III-C, its "X
+  displacement"; the report's ``lateral_displacement_m`` is the same definition).
 
 Residuals share one scale, millimetres: tip and displacement errors as they are, an angle
 error as the arc it sweeps along the flexible length (1 deg is 0.66 mm at 38 mm).
@@ -55,7 +56,7 @@ class Sample:
     sliding: float = 1.0                  # +1 cables pulled, -1 released
     tip_force_x_n: float = 0.0            # lateral tip force (+x, constant direction)
     bending_angle_rad: float | None = None
-    tip_displacement_m: float | None = None   # from the same tensions' tip without the force
+    tip_displacement_m: float | None = None   # along the force, from the tip without it
     where: str = ''                       # for messages, e.g. 'data.csv line 4'
 
     @property
@@ -117,7 +118,8 @@ class CalibrationResult:
             'max_angle_error_rad': stat(self.angle_errors_rad, np.max),
             'max_displacement_error_m': stat(self.displacement_errors_m, np.max),
             'samples': int(self.predicted.shape[0]),
-            'predicted': [dict(zip(PREDICTED, (float(v) for v in row), strict=True))
+            'predicted': [dict(zip(PREDICTED, (float(v) if math.isfinite(v) else None
+                                               for v in row), strict=True))
                           for row in self.predicted],
             'evaluations': self.evaluations,
             'success': self.success,
@@ -167,8 +169,8 @@ def predict_samples(params: ManipulatorParameters | ScanModel, samples: list[Sam
                     ) -> np.ndarray:
     """(N, 5) predictions per sample (columns :data:`PREDICTED`), solved in order.
 
-    Each solve is warm-started from the previous one; ``tip_displacement_m`` is measured from
-    the tip under the same tensions without the tip force (solved once per tension case).
+    Each solve is warm-started from the previous one; ``tip_displacement_m`` is the move along
+    the tip force from the tip under the same tensions without it (solved once per case).
     """
     model = params if isinstance(params, ScanModel) else ScanModel(params)
     out = np.full((len(samples), len(PREDICTED)), np.nan)
@@ -185,7 +187,7 @@ def predict_samples(params: ManipulatorParameters | ScanModel, samples: list[Sam
             if key not in references:
                 references[key] = model.solve(s.tension_a_n, s.tension_b_n, sliding=s.sliding,
                                               initial=shape).tip_position_m[[0, 2]]
-            out[i, 3] = float(np.hypot(*(tip - references[key])))
+            out[i, 3] = math.copysign(1.0, s.tip_force_x_n) * float(tip[0] - references[key][0])
     return out
 
 
@@ -223,7 +225,7 @@ def check_samples(samples: Sequence[Sample], params: ManipulatorParameters) -> N
     A tip farther from the base's top than the flexible length (+10 % for the camera's
     calibration) is out of reach, e.g. millimetres written as metres; an angle beyond a full
     turn is degrees written as radians; a displacement beyond twice the flexible length
-    cannot happen; ``sliding`` is +1 or -1.
+    cannot happen, nor one without a tip force; ``sliding`` is +1 or -1.
     """
     length = params.flexible_length_m
     reach = 1.1 * length
@@ -242,10 +244,14 @@ def check_samples(samples: Sequence[Sample], params: ManipulatorParameters) -> N
         if s.bending_angle_rad is not None and abs(s.bending_angle_rad) > 2 * math.pi:
             raise CalibrationError(f'{where}: bending_angle_rad = {s.bending_angle_rad:g} is '
                                    'beyond a full turn (angles must be in radians)')
-        if s.tip_displacement_m is not None and not 0 <= s.tip_displacement_m <= 2 * reach:
-            raise CalibrationError(
-                f'{where}: tip_displacement_m = {s.tip_displacement_m:g} is outside 0 to '
-                f'{2 * length * 1e3:.0f} mm, what the manipulator can reach (metres?)')
+        if s.tip_displacement_m is not None:
+            if not abs(s.tip_displacement_m) <= 2 * reach:
+                raise CalibrationError(
+                    f'{where}: tip_displacement_m = {s.tip_displacement_m:g} is beyond '
+                    f'{2 * length * 1e3:.0f} mm, what the manipulator can reach (metres?)')
+            if s.tip_force_x_n == 0:
+                raise CalibrationError(f'{where}: tip_displacement_m needs a lateral tip force '
+                                       '(tip_force_x_n), it is measured along it')
 
 
 def _fit_names(fit: Sequence[str], fit_radius: bool) -> tuple[str, ...]:
@@ -259,13 +265,15 @@ def _fit_names(fit: Sequence[str], fit_radius: bool) -> tuple[str, ...]:
     return tuple(names)
 
 
-def _free_directions(jac: np.ndarray, names: tuple[str, ...], x: np.ndarray) -> tuple[str, ...]:
+def _free_directions(jac: np.ndarray, names: tuple[str, ...], span: np.ndarray
+                     ) -> tuple[str, ...]:
     """Fitted parameters along a direction the residuals hardly change (not determined).
 
-    The Jacobian per relative change of each parameter is compared by its singular values:
-    a direction 1e-4 times less sensitive than the best one is taken as free.
+    The Jacobian per change of each parameter across its bounds (``span``) is compared by its
+    singular values: a direction 1e-4 times less sensitive than the best one is free, and so
+    are the parameters that make it up.
     """
-    scaled = jac * np.where(x != 0, np.abs(x), 1.0)[None, :]
+    scaled = jac * span[None, :]
     if scaled.shape[0] < scaled.shape[1]:
         scaled = np.vstack([scaled, np.zeros((scaled.shape[1] - scaled.shape[0],
                                               scaled.shape[1]))])
@@ -324,6 +332,17 @@ def calibrate(samples: list[Sample], params: ManipulatorParameters, fit_radius: 
     fit_result = least_squares(residuals, x0, bounds=(lo, hi), x_scale='jac', diff_step=1e-4,
                                xtol=1e-8, ftol=1e-10, max_nfev=200)
     best = with_x(fit_result.x)
+    # the Jacobian at the result, each step toward the inside of the bounds (the solver's
+    # own is not reliable at an active bound)
+    base = residuals(fit_result.x)
+    jac = np.empty((base.size, len(names)))
+    for i in range(len(names)):
+        step = 1e-3 * (hi[i] - lo[i])
+        if fit_result.x[i] + step > hi[i]:
+            step = -step
+        x = fit_result.x.copy()
+        x[i] += step
+        jac[:, i] = (residuals(x) - base) / step
     predicted = predict_samples(best, samples)
     tip, angle, disp = _errors(predicted, samples)
     return CalibrationResult(
@@ -333,7 +352,7 @@ def calibrate(samples: list[Sample], params: ManipulatorParameters, fit_radius: 
         initial_tip_errors_m=_errors(initial, samples)[0], evaluations=evaluations,
         success=bool(fit_result.success), message=str(fit_result.message), params=best,
         angle_errors_rad=angle, displacement_errors_m=disp, predicted=predicted,
-        fitted=names, free=_free_directions(fit_result.jac, names, fit_result.x))
+        fitted=names, free=_free_directions(jac, names, hi - lo))
 
 
 INPUT_COLUMNS = ('tension_a_n', 'tension_b_n', 'tip_force_x_n', 'sliding')

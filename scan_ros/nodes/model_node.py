@@ -2,7 +2,8 @@
 
 It solves the model when a tension sample (or a tip wrench) arrives, warm-started from the
 previous solution, and publishes the predicted tip first, then the joint frames, backbone,
-markers, joint angles and peak strain. A failed solve is reported at ERROR on /diagnostics
+markers, joint angles, the URDF's joint states (model/joint_states, for
+robot_state_publisher) and peak strain. A failed solve is reported at ERROR on /diagnostics
 and the node keeps running; predicted strain near the limit is WARN, past it ERROR.
 
 Latency: there is no solve timer (a 200 Hz one added 2.5 ms on average). The tension
@@ -31,6 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from scan_ros import names
 from scan_ros.config import setting
 from scan_ros.model import ScanModel, Shape, SolveError, load_parameters
+from scan_ros.model.urdf import joint_names, joint_positions
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.parameters import declare_config
 from scan_ros.nodes.runner import run_node
@@ -49,10 +51,10 @@ class ModelNodeConfig:
     frame_id: str = setting(names.BASE_FRAME, 'frame of every output', read_only=True)
     strain_warn_fraction: float = setting(0.8, 'WARN when the peak strain passes this fraction '
                                           'of the limit', low=0.0, high=1.0)
-    max_rate_hz: float = setting(200.0, 'solve at most this often: a sample sooner after the '
-                                 'last solve waits for the interval (a newer one replaces it); '
-                                 'never delays a sample that is due', low=1.0, high=2000.0,
-                                 read_only=True)
+    max_rate_hz: float = setting(200.0, 'solve at most this often [Hz]: a sample that arrives '
+                                 'sooner after the last solve is held until the interval has '
+                                 'passed (a newer one replaces it); one that is due is solved '
+                                 'at once', low=1.0, high=2000.0, read_only=True)
     sliding_deadband_n: float = setting(0.02, 'tension change that flips the friction direction '
                                         '(pulling vs releasing) [N]', low=0.0, high=1.0)
 
@@ -113,6 +115,8 @@ class ModelNode(Node):
         self.pub_path = self.create_publisher(Path, names.MODEL_PATH, 10)
         self.pub_markers = self.create_publisher(MarkerArray, names.MODEL_MARKERS, 10)
         self.pub_angles = self.create_publisher(JointState, names.MODEL_JOINT_ANGLES, 10)
+        self.pub_joint_states = self.create_publisher(JointState, names.MODEL_JOINT_STATES, 10)
+        self._urdf_joints = joint_names(self.model.n)
         self.pub_strain = self.create_publisher(Float64MultiArray, names.MODEL_STRAIN, 10)
         self.diagnostics = diag.DiagnosticsPublisher(self)
         # solves a held sample once max_rate_hz allows; armed only while one is held
@@ -209,6 +213,9 @@ class ModelNode(Node):
                             position=[float(v) for v in shape.joint_angles_rad])
         angles.header = frames.header
         self.pub_angles.publish(angles)
+        states = JointState(name=self._urdf_joints, position=joint_positions(shape))
+        states.header = frames.header
+        self.pub_joint_states.publish(states)
         strain = Float64MultiArray(data=[float(v) for v in shape.peak_strain])
         strain.layout.dim = [MultiArrayDimension(label='joint', size=self.model.n, stride=1)]
         self.pub_strain.publish(strain)
