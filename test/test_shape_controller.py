@@ -162,7 +162,7 @@ def test_a_camera_lost_during_a_move_holds_the_last_setpoints(nominal_map):
     reference = c.reference_rad
     assert reference < 90 * DEG                       # the move waits
     loop.camera_on = True
-    loop.run(4.0)
+    loop.run(6.0)
     assert c.mode == CLOSED_LOOP and c.settled
     assert abs(c.measured_rad - 90 * DEG) < 0.3 * DEG
 
@@ -191,7 +191,7 @@ def test_a_tip_goal_is_reached_at_its_projection(nominal_map):
     goal = c.set_goal_tip((target[0], 0.0, target[1]), loop.clock())
     assert 0 < goal.projection_distance_m < 3e-4 + 1e-9
     assert goal.angle_rad == pytest.approx(50 * DEG, abs=2 * DEG)
-    loop.run(4.0)
+    loop.run(6.0)
     assert c.settled and np.linalg.norm(
         np.asarray(c.status()['goal_tip_m']) - nominal_map.tip_for_angle(goal.angle_rad,
                                                                          LOADING)) < 1e-9

@@ -47,6 +47,30 @@ def test_a_pair_the_knots_held_from_a_higher_tension_is_dropped():
     assert estimate.youngs_modulus_pa == pytest.approx(TRUTH.youngs_modulus_pa, rel=0.01)
 
 
+def test_only_e_is_fitted_until_a_sample_is_bent_far_enough_for_the_friction():
+    stiffer = NOMINAL.replace(youngs_modulus_pa=NOMINAL.youngs_modulus_pa * 0.9)
+    estimator = ShapeEstimator(NOMINAL, friction_min_rad=1.9)
+    for p in pairs([1.0, 2.2, 3.3], stiffer):          # up to ~95 deg
+        estimator.add(p)
+    low = estimator.fit()
+    assert low is not None and low.fitted == ('youngs_modulus',), estimator.last_problem
+    assert low.friction_coefficient == NOMINAL.friction_coefficient
+    assert low.youngs_modulus_pa == pytest.approx(stiffer.youngs_modulus_pa, rel=0.01)
+    estimator.add(pairs([4.5], stiffer)[0])            # ~120 deg
+    assert estimator.fit().fitted == ('youngs_modulus', 'friction')
+
+
+def test_an_outlier_is_dropped_even_when_the_mean_error_is_small():
+    good = pairs([1.0, 2.2, 3.3, 4.5, 5.0, 5.5])
+    odd = pairs([2.8], tip_error_m=6e-5)                # 60 um off: under the mean limit
+    estimator = ShapeEstimator(NOMINAL)
+    for p in good[:3] + odd + good[3:]:
+        estimator.add(p)
+    estimate = estimator.fit()
+    assert estimate is not None and estimate.samples == 6
+    assert estimate.friction_coefficient == pytest.approx(TRUTH.friction_coefficient, abs=0.005)
+
+
 def test_bad_samples_and_unusable_fits_leave_the_estimate_alone():
     estimator = ShapeEstimator(NOMINAL)
     assert not estimator.add(PairSample(math.nan, 0.0, 0.01, 0.04, 1.0, 0.5))
@@ -63,7 +87,7 @@ def test_bad_samples_and_unusable_fits_leave_the_estimate_alone():
 
 
 def test_refit_map_tabulates_only_a_changed_model():
-    window = pairs([1.0, 2.2, 3.3])
+    window = pairs([1.0, 2.2, 3.3, 4.5])
     estimate, shape_map, problem = refit_map(NOMINAL, window, NOMINAL, 9.0, 0.0, 0.3)
     assert problem == '' and shape_map is not None
     assert shape_map.params.youngs_modulus_pa == estimate.youngs_modulus_pa

@@ -39,7 +39,9 @@ How a goal is reached (the reference: :mod:`scan_ros.control.shape_reference`):
   (``integral_gain_per_s``) and the friction reversed ahead of each turning point.
 * **Model estimate.** At each rest on the loading branch the pair (tension holding the
   shape, tracked tip) goes to the estimator (:mod:`scan_ros.control.shape_estimator`),
-  whose refit comes back as a new map, taken at the next step goal.
+  whose refit comes back as a new map, taken at the next step goal. Feedforward only with
+  a tracked tip, the pairs are taken all the same, but the map waits until the feedback is
+  switched on (the feedforward stays the nominal model's).
 * **Without a tracked tip** (none since the goal arrived, or feedback switched off) the
   goal is tracked by the feedforward alone and the status says so. A camera lost during a
   move holds the last setpoints until the tip is back (or a new goal comes, which is then
@@ -134,9 +136,18 @@ class ShapeControllerConfig:
     first_approach_margin: float = setting(
         0.12, '... and this much until a rest has shown the model error (a wrong E or friction '
         'can bend the manipulator 10 % further than the model says) [-]', low=0.0, high=0.5)
+    nudge_full_rad: float = setting(
+        0.01, 'at rest, short of the goal by up to this: the whole error is added to the '
+        'command (the integral action of a hold, one step per still tip) [rad]',
+        low=0.0, high=0.5)
     nudge_gain: float = setting(
-        1.0, 'at rest, short of the goal: the fraction of the error added to the command at '
-        'once (the integral action of a hold, one step per rest) [-]', low=0.0, high=2.0)
+        0.8, '... short by more: this fraction of it (at least nudge_full_rad; a large '
+        'error may be partly creep still to come, and a goal overshot costs a renewed '
+        'approach) [-]', low=0.0, high=2.0)
+    pair_peak_n: float = setting(
+        0.03, "a rest whose raw agonist tension peaked this far above the smoothed peak gives "
+        'the estimator no pair (the spike, not the tension held, may have made the shape) '
+        '[N]', low=0.0, high=1.0)
     stuck_margin_m: float = setting(
         2e-5, "a tracked tip this much nearer the other friction branch's curve counts as "
         'held by sticking knots [m]', low=0.0, high=0.01)
@@ -279,6 +290,7 @@ class ShapeController:
         self._excess = 0.0
         self._smoothed: float | None = None
         self._holding_tension: float | None = None
+        self._raw_peak = -math.inf
         self._angle_peak: float | None = None
         self._held_side = 0.0
 
@@ -324,7 +336,7 @@ class ShapeController:
         if streaming:
             self.ref.follow(angle, now)
         else:
-            if self.pending_map is not None:
+            if self.pending_map is not None and self.feedback:
                 self._swap_map()
             self.integral_rad = 0.0
             self.ref.step(angle, now, self._aim(angle))
@@ -368,10 +380,12 @@ class ShapeController:
 
     def offer_map(self, shape_map: ShapeMap, info: dict[str, Any] | None = None) -> None:
         """A refitted model's map: taken at the next step goal (at once when idle), so a
-        goal being held is not disturbed by the change of its measured angle."""
+        goal being held is not disturbed by the change of its measured angle; with the
+        feedback switched off it waits until it is on again (feedforward only means the
+        nominal model: the estimator learns, the feedforward does not use it yet)."""
         self.pending_map = shape_map
         self._pending_info = dict(info or {})
-        if self.goal is None:
+        if self.goal is None and self.feedback:
             self._swap_map()
 
     def _swap_map(self) -> None:
@@ -436,6 +450,10 @@ class ShapeController:
             self._last_tip_time = tip_time_s
         if closed and self.ref.at_rest:
             self._hold(now_s)
+        elif tip_fresh and not self.feedback and self.ref.at_rest and self.config.estimate:
+            steady = self._steady()                 # the estimator learns all the same
+            if steady is not None:
+                self._take_pair(steady, observe=False)
         output = self._command()
         self._update_settled(now_s, closed)
         if output.mode != FAULT:
@@ -634,7 +652,9 @@ class ShapeController:
             if self.saturated:
                 return                              # anti-windup: no further into the bound
             # the command is in the model's angles: the rig bends (1 + model error) as far
-            self.integral_rad += cfg.nudge_gain * short / (1.0 + self.model_error[LOADING])
+            nudge = short if short <= cfg.nudge_full_rad else \
+                max(cfg.nudge_full_rad, cfg.nudge_gain * short)
+            self.integral_rad += nudge / (1.0 + self.model_error[LOADING])
             self._reached_at = None
             self._rest_from = now + cfg.response_s  # judge again once the tip followed
             self._rest_tips.clear()
@@ -799,19 +819,24 @@ class ShapeController:
         if side != self._held_side or slid_back or self._holding_tension is None:
             self._held_side = side
             self._holding_tension, self._angle_peak = self._smoothed, magnitude
+            self._raw_peak = agonist
         else:
             self._holding_tension = max(self._holding_tension, self._smoothed)
             self._angle_peak = max(self._angle_peak, magnitude)
+            self._raw_peak = max(self._raw_peak, agonist)
 
-    def _take_pair(self, steady: tuple[float, float, float]) -> None:
+    def _take_pair(self, steady: tuple[float, float, float], observe: bool = True) -> None:
         """At the first still moment of a rest on the loading branch, before the hold:
-        the pair (tension holding the shape, tracked tip) for the estimator."""
+        the pair (tension holding the shape, tracked tip) for the estimator (and, if
+        ``observe``, the model error for the goals to come)."""
         if self._sampled_rest == self.ref.last_move or self._reached_at is not None \
                 or self.ref.branch != LOADING or self._stuck or not self._tensions:
             return
         self._sampled_rest = self.ref.last_move
         _, ta, tb = self._tensions[-1]
         if self._holding_tension is not None:
+            if self._raw_peak - self._holding_tension > self.config.pair_peak_n:
+                return      # a spike the smoothing missed may have made the shape
             if self.ref.side > 0:
                 ta = max(ta, self._holding_tension)
             else:
@@ -820,7 +845,8 @@ class ShapeController:
         angle = self.map.angle_for_u(ta - tb, LOADING)
         if abs(angle) >= self.config.observer_min_rad and math.isfinite(ta + tb):
             self._pair = PairSample(ta, tb, steady[1], steady[2], 1.0, angle)
-            self._observe_rest(steady[0], angle)
+            if observe:
+                self._observe_rest(steady[0], angle)
 
     def _observe_rest(self, measured: float, model: float) -> None:
         """The model error from a rest (the still tip over the model's angle at the

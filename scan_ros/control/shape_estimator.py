@@ -9,13 +9,17 @@ bad sample leaves the window again instead of steering the estimate for good.
 
 E sets how much tension a bending angle needs; the friction also sets how the bending is
 spread along the joints, so tips off the nominal curve tell the two apart (weakly at small
-angles, where the curves of all frictions nearly coincide): when the fit says the friction
-is not determined (``CalibrationResult.free``), only E is fitted. A fit is used only if it
+angles, where the curves of all frictions nearly coincide): until a sample is bent at least
+``friction_min_rad`` (below it the load cells' noise alone moves a fitted friction by
+half), or when the fit says the friction is not determined (``CalibrationResult.free``),
+only E is fitted. A fit is used only if it
 converged, its values lie inside the bounds (E within ``relative_bounds`` of the nominal,
 the friction from 0 to the larger of 0.3 and three times the nominal; not on a bound) and
 its tips match the samples to ``max_residual_m``, after dropping the worst samples (a shape
-the knots held from an earlier, higher tension) while that is needed and at least
-``min_samples`` remain; otherwise the estimate stays as it was (see :attr:`last_problem`).
+the knots held from an earlier, higher tension) while that is needed, or while the worst
+is an outlier (over ``outlier_factor`` times the others' median and ``outlier_floor_m``),
+and at least ``min_samples`` remain; otherwise the estimate stays as it was (see
+:attr:`last_problem`).
 Pure numpy/scipy; a fit and the new model's map take seconds of Python on a busy PC, so
 the node runs :func:`refit_map` in a worker process.
 """
@@ -64,13 +68,17 @@ class ShapeEstimator:
 
     def __init__(self, nominal: ManipulatorParameters, window: int = 12, min_samples: int = 3,
                  min_span_rad: float = 0.5, relative_bounds: float = 0.5,
-                 max_residual_m: float = 1e-4) -> None:
+                 max_residual_m: float = 1e-4, outlier_factor: float = 4.0,
+                 outlier_floor_m: float = 2e-5, friction_min_rad: float = 1.9) -> None:
         self.nominal = nominal
         self.samples: deque[PairSample] = deque(maxlen=max(1, int(window)))
         self.min_samples = max(1, int(min_samples))
         self.min_span_rad = float(min_span_rad)
         self.relative_bounds = float(relative_bounds)
         self.max_residual_m = float(max_residual_m)
+        self.outlier_factor = float(outlier_factor)
+        self.outlier_floor_m = float(outlier_floor_m)
+        self.friction_min_rad = float(friction_min_rad)
         self.estimate: Estimate | None = None
         self.fits = 0
         self.last_problem = ''
@@ -115,31 +123,38 @@ class ShapeEstimator:
         """Refit to the window (or to ``window``, a copy taken by a caller that fits in
         another thread); the new estimate, or None (the estimate stays)."""
         self._new = 0
+        pairs = list(self.samples if window is None else window)
         samples = [calibration.Sample(s.tension_a_n, s.tension_b_n, s.tip_x_m, s.tip_z_m,
-                                      s.sliding)
-                   for s in (self.samples if window is None else window)]
+                                      s.sliding) for s in pairs]
+        friction = bool(pairs) and \
+            max(abs(s.angle_rad) for s in pairs) >= self.friction_min_rad
         if len(samples) < self.min_samples:
             self.last_problem = f'{len(samples)} samples, {self.min_samples} needed'
             return None
-        result, names, dropped = self._robust_fit(samples)
+        result, names, dropped = self._robust_fit(samples, friction)
         if result is None:
             return None
         return self._accept(result, names, len(samples) - dropped)
 
-    def _robust_fit(self, samples: list) -> tuple[Any, tuple[str, ...], int]:
+    def _robust_fit(self, samples: list, friction: bool = True
+                    ) -> tuple[Any, tuple[str, ...], int]:
         """Fit; while the mean tip error is over ``max_residual_m``, drop the worst sample
         (a shape the knots held from an earlier, higher tension) and fit again, keeping at
         least ``min_samples``."""
         dropped = 0
         while True:
-            result, names = self._fit(samples)
+            result, names = self._fit(samples, friction)
             if result is None:
                 return None, names, dropped
             errors = result.tip_errors_m
-            if errors.size == 0 or float(np.mean(errors)) <= self.max_residual_m \
-                    or len(samples) <= self.min_samples:
+            if errors.size == 0 or len(samples) <= self.min_samples:
                 return result, names, dropped
             worst = int(np.argmax(errors))
+            rest = np.delete(errors, worst)
+            outlier = errors[worst] > max(self.outlier_floor_m,
+                                          self.outlier_factor * float(np.median(rest)))
+            if float(np.mean(errors)) <= self.max_residual_m and not outlier:
+                return result, names, dropped
             samples = samples[:worst] + samples[worst + 1:]
             dropped += 1
 
@@ -152,10 +167,14 @@ class ShapeEstimator:
         return ((max(lo, value * (1.0 - k)), min(hi, value * (1.0 + k))),
                 (0.0, max(0.3, 3.0 * self.nominal.friction_coefficient)))
 
-    def _fit(self, samples: list) -> tuple[Any, tuple[str, ...]]:
+    def _fit(self, samples: list, friction: bool = True) -> tuple[Any, tuple[str, ...]]:
         e_bounds, mu_bounds = self._bounds()
         names: tuple[str, ...] = ('youngs_modulus', 'friction')
         try:
+            if not friction:
+                names = ('youngs_modulus',)
+                return calibration.calibrate(samples, self.nominal, modulus_bounds_pa=e_bounds,
+                                             fit=names), names
             result = calibration.calibrate(samples, self.nominal, modulus_bounds_pa=e_bounds,
                                            friction_bounds=mu_bounds, fit=names)
             if 'friction' in result.free:

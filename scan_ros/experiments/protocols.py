@@ -51,7 +51,8 @@ class ProtocolConfig:
     target_step_rad: float = setting(
         0.5236, 'tip_targets: step between goals (30 deg) [rad]', low=0.01, high=4.0)
     open_loop: bool = setting(
-        True, 'tip_targets: also run the goals feedforward only (first), for comparison')
+        True, 'tip_targets: also run the goals feedforward only (first), for comparison; '
+        'the estimator learns meanwhile, the closed loop starts with its estimate')
     sinusoid_amplitude_rad: float = setting(
         1.5708, 'tip_targets: amplitude of the sinusoidal bending goal (90 deg); 0 = none '
         '[rad]', low=0.0, high=4.0)
@@ -170,8 +171,10 @@ def target_angles(cfg: ProtocolConfig) -> list[float]:
 
 def tip_targets_steps(cfg: ProtocolConfig) -> list[Step]:
     """The goals feedforward only (``open_loop``), the same goals closed loop, then the
-    sinusoid (a closed-loop goal at -amplitude first, where it starts at rest). Each phase
-    starts from the nominal model (``extra['reset']``)."""
+    sinusoid (a closed-loop goal at -amplitude first, where it starts at rest). The run
+    starts from the nominal model (``extra['reset']`` on its first step); feedforward only,
+    the controller's estimator learns E and the friction from the tracked tip without the
+    feedforward using them, and the closed loop starts with what it learnt."""
     cfg.check()
     steps: list[Step] = []
 
@@ -182,9 +185,9 @@ def tip_targets_steps(cfg: ProtocolConfig) -> list[Step]:
 
     phases = ([('open_loop', False)] if cfg.open_loop else []) + [('closed_loop', True)]
     for phase, feedback in phases:
-        for k, angle in enumerate(target_angles(cfg)):
+        for angle in target_angles(cfg):
             add(f'{phase.split("_")[0]}_{math.degrees(angle):+04.0f}deg', goal_rad=angle,
-                feedback=feedback, kind='target', phase=phase, reset=k == 0)
+                feedback=feedback, kind='target', phase=phase, reset=not steps)
     amplitude = cfg.sinusoid_amplitude_rad
     if amplitude > 0:
         add(f'sine_start_{-math.degrees(amplitude):+04.0f}deg', goal_rad=-amplitude,

@@ -1,8 +1,8 @@
 """Run the tip_targets protocol: bending-angle goals through shape_controller_node.
 
 Pure logic, no rclpy: the rig and the controller are reached through :class:`ShapeRigIO`
-(the experiment node implements it over topics and services). Each target step resets the
-controller when its phase starts (nominal model, nothing learnt), switches its feedback on
+(the experiment node implements it over topics and services). The first step resets the
+controller (nominal model, nothing learnt); each target step switches its feedback on
 or off, sends the goal on ``bending/goal`` and samples, every ``poll_period_s``, the tracked
 tip, the simulated rig's true tip and the controller's status until the controller reports
 the goal settled (then one more ``settle_window_s`` is recorded) or ``settle_timeout_s``

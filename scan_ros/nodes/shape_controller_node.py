@@ -266,7 +266,8 @@ class ShapeControllerNode(Node):
             return
         cfg = self.config
         generation = self._generation
-        args = (self.nominal, list(self.estimator.samples), self.controller.map.params,
+        present = self.controller.pending_map or self.controller.map
+        args = (self.nominal, list(self.estimator.samples), present.params,
                 cfg.max_tension_n, cfg.pretension_n, cfg.map_step_n,
                 cfg.estimator_min_samples)
         started = time.monotonic()
