@@ -49,6 +49,9 @@ class DemoResult:
 
 
 FREE_BENDING, TIP_TARGETS = 'free_bending', 'tip_targets'
+# tip_targets: the shape controller needs the tracked tip fast and fresh, nothing needs the
+# model's prediction fast: less of the interpreter for model_node (one process runs all)
+TIP_TARGETS_NODES = {'model_node': {'max_rate_hz': 5.0}}
 # tip_targets: the simulated manipulator differs from the nominal model by these factors
 TIP_TARGETS_TRUTH = {'youngs_modulus': 0.9, 'friction': 1.5}
 
@@ -100,6 +103,8 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
            'friction_coefficient': float(true_friction)}
     sim.update(sim_overrides or {})
     overrides: dict[str, dict[str, Any]] = {k: dict(v) for k, v in DEMO_NODES.items()}
+    if protocol == TIP_TARGETS:
+        overrides.update({k: {**overrides.get(k, {}), **v} for k, v in TIP_TARGETS_NODES.items()})
     for name, values in (node_overrides or {}).items():
         overrides.setdefault(name, {}).update(values)
     overrides['experiment_node'] = exp_params

@@ -83,6 +83,7 @@ class ShapeEstimator:
         self.fits = 0
         self.last_problem = ''
         self._new = 0
+        self.added = 0              # samples taken in all
         self.unchanged = 0          # fits in a row that left the estimate as it was
         self.settled_every = 3
 
@@ -95,6 +96,7 @@ class ShapeEstimator:
             return False
         self.samples.append(sample)
         self._new += 1
+        self.added += 1
         return self.ready()
 
     def ready(self) -> bool:
@@ -114,9 +116,11 @@ class ShapeEstimator:
         self.unchanged = 0
         self.last_problem = ''
 
-    def fitted(self, changed: bool) -> None:
-        """Note whether the last fit moved the parameters (a caller fitting elsewhere)."""
-        self._new = 0
+    def fitted(self, changed: bool, added_before: int | None = None) -> None:
+        """Note whether the last fit moved the parameters (a caller fitting elsewhere;
+        ``added_before``: :attr:`added` when its window was taken, so samples that came
+        during the fit still count as new)."""
+        self._new = 0 if added_before is None else max(self.added - added_before, 0)
         self.unchanged = 0 if changed else self.unchanged + 1
 
     def fit(self, window: list[PairSample] | None = None) -> Estimate | None:

@@ -62,7 +62,7 @@ class ProtocolConfig:
         1.0, 'tip_targets: periods of the sinusoid (it starts at -amplitude, at rest)',
         low=0.1, high=100.0)
     sinusoid_rate_hz: float = setting(
-        50.0, 'tip_targets: bending goals sent per second during the sinusoid',
+        20.0, 'tip_targets: bending goals sent per second during the sinusoid',
         low=1.0, high=500.0)
     target_band_m: float = setting(
         1e-4, "tip_targets: a goal's settle time ends when the tip comes within this of the "

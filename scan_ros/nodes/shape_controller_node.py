@@ -180,7 +180,8 @@ class ShapeControllerNode(Node):
             self._refused(f'{what} refused: {exc}')
             return
         self.goals += 1
-        self.publish_status()
+        if not self.controller.ref.stream:        # a stream's goals: the periodic status
+            self.publish_status()
 
     def _refused(self, text: str) -> None:
         self.refusals += 1
@@ -266,6 +267,7 @@ class ShapeControllerNode(Node):
             return
         cfg = self.config
         generation = self._generation
+        added = self.estimator.added
         present = self.controller.pending_map or self.controller.map
         args = (self.nominal, list(self.estimator.samples), present.params,
                 cfg.max_tension_n, cfg.pretension_n, cfg.map_step_n,
@@ -284,7 +286,8 @@ class ShapeControllerNode(Node):
             thread = threading.Thread(target=self._fit_in_thread, args=(self._fitting, args),
                                       name='shape-estimator', daemon=True)
             thread.start()
-        self._fitting.add_done_callback(lambda f: self._fit_done(f, generation, started))
+        self._fitting.add_done_callback(
+            lambda f: self._fit_done(f, generation, started, added))
 
     @staticmethod
     def _fit_in_thread(future: Future, args: tuple) -> None:
@@ -293,7 +296,7 @@ class ShapeControllerNode(Node):
         except Exception as exc:  # noqa: BLE001 - reported by _fit_done
             future.set_exception(exc)
 
-    def _fit_done(self, future: Future, generation: int, started: float) -> None:
+    def _fit_done(self, future: Future, generation: int, started: float, added: int) -> None:
         try:
             estimate, shape_map, problem = future.result()
         except Exception as exc:  # noqa: BLE001 - a failed fit leaves the model as it was
@@ -302,7 +305,9 @@ class ShapeControllerNode(Node):
             if generation != self._generation or self._shut:
                 return
             self.estimator.last_problem = problem
-            self.estimator.fitted(shape_map is not None)
+            self.estimator.fitted(shape_map is not None, added)
+            if self.estimator.ready():
+                self._start_fit()                  # samples came during the fit
             if estimate is None:
                 return
             self.estimator.estimate = estimate
