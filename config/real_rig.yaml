@@ -5,9 +5,9 @@
   ros__parameters:
     backend: serial
     channels: [cable_a, cable_b]
-    # The AT8300 display's protocol is undocumented: sniff the port first
-    # (stty -F /dev/ttyUSB1 9600 raw; xxd /dev/ttyUSB1) and set format, unit and baud to
-    # what it sends. Silence means a polled display: try format modbus_rtu.
+    # The AT8300 display's protocol is undocumented: run tension_probe --port /dev/ttyUSB1
+    # (each display's port) and copy the block it prints: format, baud, parity, unit,
+    # checksum (modbus_* for a polled display).
     ports: [/dev/ttyUSB1, /dev/ttyUSB2]   # better: /dev/serial/by-id/usb-...-if00-port0
     baud: 9600
     parity: none
@@ -25,6 +25,9 @@
     modbus_decimals: 2
     poll_hz: 20.0
     response_timeout_s: 0.1
+    template_frames: 10      # frames in a row before a frame layout is trusted
+    max_rate_n_s: 50.0       # servo speed limit x spool radius x cable stiffness, with margin
+    confirm: jumps           # changes: only for a display that sends each value twice
     frame_timeout_s: 1.0
     reconnect_min_s: 0.5
     reconnect_max_s: 5.0
@@ -46,7 +49,7 @@
     # until then the node captures but reports "no calibration" and publishes no tip
     calibration_file: ''
     marker_color: none          # set to the bead's colour if the tip carries one
-    foreground: dark            # the nitinol tube on a light background
+    foreground: auto            # darker, brighter or another hue; dark: only a darker tube
     manipulator_length_m: 0.038
     base_z_m: 0.005
     publish_debug_image: false
@@ -110,6 +113,12 @@ bringup:
     loaded_tension_n: 0.2
     require_tension: true
     torque_on_start: false
+    # what the servos enforce by themselves (docs/interfaces.md "servo_node"): their own
+    # speed limit, and on protocol 2.0 the bus watchdog that stops them when this PC goes
+    # silent (killed process, USB cable pulled); protocol 1.0 has no watchdog
+    speed_limit_rad_s: 1.5
+    bus_watchdog_s: 0.1
+    late_cycle_factor: 2.0
 # --- end of servo_node ---
 
 # --- shape_controller_node (owner: shape control; docs/interfaces.md "shape_controller_node") ---

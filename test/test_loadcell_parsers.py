@@ -26,6 +26,7 @@ from scan_ros.hardware.loadcell.parsers import (
     make_parser,
     modbus_crc16,
     modbus_read_request,
+    with_crc,
     xor_checksum,
 )
 from scan_ros.hardware.loadcell.units import (
@@ -234,32 +235,46 @@ def test_xk3190_stx_garbage_flood_reported_once_and_bounded():
 
 def test_reversed_equals_worked_examples():
     p = Xk3190EqualsParser(reversed_digits=True)
+    # a frame is complete when the next one starts (or a line end follows)
     assert p.feed(b'=000.3000=000.3000=00.1000-=00.1000-') == \
-        [Frame(3.0), Frame(3.0), Frame(-1.0), Frame(-1.0)]
+        [Frame(3.0), Frame(3.0), Frame(-1.0)]
+    assert p.feed(b'=') == [Frame(-1.0)]
     assert encode_xk3190_eq(3.0, 3, True) == b'=000.3000'
     assert encode_xk3190_eq(-1.0, 2, True) == b'=00.1000-'
-    assert feed_bytewise(Xk3190EqualsParser(True), b'=000.3000' * 4) == [Frame(3.0)] * 4
+    assert feed_bytewise(Xk3190EqualsParser(True), b'=000.3000' * 4 + b'\r\n') == \
+        [Frame(3.0)] * 4
 
 
 def test_forward_equals_worked_examples():
     p = Xk3190EqualsParser(reversed_digits=False)
-    assert p.feed(b'=0003.000=-0001.00') == [Frame(3.0), Frame(-1.0)]
+    assert p.feed(b'=0003.000=-0001.00=') == [Frame(3.0), Frame(-1.0)]
     assert encode_xk3190_eq(3.0, 3, False) == b'=0003.000'
 
 
 def test_reversed_equals_malformed_and_truncated():
     p = Xk3190EqualsParser(True)
     out = p.feed(b'=000.3' + b'=000.3000' + b'=0A0.3000' + b'=000.300x' + b'zz'
-                 + b'=000.3000' + b'zz' + b'=000.3000')
+                 + b'=000.3000' + b'=000.3000' + b'zz' + b'=000.3000=')
     assert frames(out) == [Frame(3.0)] * 3
-    # truncated, letter, bad sign, the 'zz' after a good frame (the 'zz' right after a bad
-    # frame is taken as its remains and not counted twice)
+    # truncated, letter, bad sign, the frame the first 'zz' follows (the 'zz' right after
+    # a bad frame is taken as its remains and not counted twice)
     assert len(errors(out, MALFORMED)) == 4
     assert len(p._buf) < 9
 
 
+def test_equals_frame_with_a_byte_too_many_is_not_taken_shifted():
+    # -0.208 with one '0' duplicated: the first 9 bytes would read +0.208 (sign '0')
+    p = Xk3190EqualsParser(True)
+    out = p.feed(b'=802.0000-=802.000-=')
+    assert frames(out) == [Frame(-0.208)]
+    assert 'followed by' in errors(out, MALFORMED)[0].message
+    p = Xk3190EqualsParser(False)             # '=0000.116' with a '0' duplicated
+    assert frames(p.feed(b'=00000.116=0000.116=')) == [Frame(0.116)]
+
+
 def test_reversed_equals_no_decimal_point():
-    assert Xk3190EqualsParser(True).feed(encode_xk3190_eq(1234.0, 0, True)) == [Frame(1234.0)]
+    assert Xk3190EqualsParser(True).feed(encode_xk3190_eq(1234.0, 0, True) + b'=') == \
+        [Frame(1234.0)]
 
 
 # ---- Modbus RTU ----------------------------------------------------------------------------
@@ -355,3 +370,62 @@ def test_make_parser_names():
     assert isinstance(make_parser('modbus_rtu'), ModbusReplyParser)
     with pytest.raises(ValueError, match='unknown load-cell format'):
         make_parser('morse')
+
+
+# ---- overload, format by format (issue 9, item 6) -----------------------------------------
+
+def test_a12e_overload_frame_is_overload():
+    body = b'WG     OLkg'                   # blanks and OL in the weight field, A12E manual
+    line = body + f'{xor_checksum(body):02X}'.encode() + b'\r\n'
+    (frame,) = AsciiLineParser('xor_hex').feed(line)
+    assert frame.overload and frame.value == math.inf and frame.unit == 'kg'
+    assert frame.net is False
+    (net,) = AsciiLineParser('xor_hex').feed(encode_ascii_line(0.0, 'kg', 3, style='a12e',
+                                                               net=True, overload=True))
+    assert net.overload and net.net is True
+    assert encode_ascii_line(0.0, 'kg', 3, style='a12e', overload=True).startswith(body)
+
+
+@pytest.mark.parametrize('line, value', [
+    (b'OL,GS,+       ', math.inf), (b'OL,NT,-       ', -math.inf),     # Selleton / Kern
+    (b'OL', math.inf), (b'-OL', -math.inf), (b'OL kg', math.inf),     # plain displays
+    (b'OL,GS,+  5.00kg', math.inf),             # the status word says it, whatever follows
+])
+def test_ascii_overload_lines(line, value):
+    (frame,) = AsciiLineParser().feed(line + b'\r\n')
+    assert frame.overload and frame.value == value
+
+
+@pytest.mark.parametrize('line', [b'OLD 1.0', b'GOAL', b'ST,GS,+  5.00kg', b'xOL'])
+def test_text_with_ol_in_it_is_not_an_overload(line):
+    out = AsciiLineParser().feed(line + b'\r\n')
+    assert not any(isinstance(e, Frame) and e.overload for e in out)
+
+
+def test_xk3190_formats_have_no_overload_frame_and_reject_letters():
+    assert errors(Xk3190EqualsParser(True).feed(b'=LO.----0='))
+    assert errors(Xk3190EqualsParser(False).feed(b'=0---OL--='))
+    body = b'+  OL  3'
+    frame = b'\x02' + body + f'{xor_checksum(body):02X}'.encode() + b'\x03'
+    assert errors(Xk3190StxParser().feed(frame), MALFORMED)
+
+
+@pytest.mark.parametrize('fmt, data, value', [
+    (RegisterFormat('float32', 'ABCD'), b'\x7f\x80\x00\x00', math.inf),
+    (RegisterFormat('float32', 'CDAB'), b'\x00\x00\xff\x80', -math.inf),
+    (RegisterFormat('int32', 'ABCD', 2), b'\x7f\xff\xff\xff', math.inf),
+    (RegisterFormat('int32', 'CDAB', 2), b'\x00\x00\x80\x00', -math.inf),
+])
+def test_modbus_overload_is_infinite_or_int32_limit(fmt, data, value):
+    p = ModbusReplyParser(fmt)
+    p.expect(1, 3)
+    (frame,) = p.feed(with_crc(b'\x01\x03\x04' + data))
+    assert frame.overload and frame.value == value
+    assert fmt.encode(value) == data                 # the emulator saturates the same way
+
+
+def test_modbus_nan_is_malformed():
+    p = ModbusReplyParser(RegisterFormat('float32', 'ABCD'))
+    p.expect(1, 3)
+    (err,) = p.feed(with_crc(b'\x01\x03\x04\x7f\xc0\x00\x00'))
+    assert err.kind == MALFORMED and 'NaN' in err.message

@@ -6,12 +6,26 @@ one or several slaves on the same pty (an RS-485 bus). The value comes from a
 the virtual bench. Faults for tests: raw bytes, garbage, bad checksums, truncated
 frames, floods, silent slaves, and unplugging (the pty closes, the stable path vanishes)
 and plugging back in (a new pty behind the same stable path, like /dev/serial/by-id).
+Overload (a tension beyond ``overload_n``) looks as each format's manual says (see
+:mod:`.parsers`); the XK3190 formats 0, 1 and 2 have none documented, so the emulated
+display sends nothing while overloaded.
+
+With ``baud`` set the display has a baud rate of its own: frames take their time on the
+wire (the frame rate is capped by what the baud rate carries), and when the driver opens
+the port at another rate (read from the pty's settings, which the driver's
+``tcsetattr`` changes) the bytes are resampled bit by bit as a UART at the driver's rate
+would receive them (:class:`scan_ros.hardware.uart.UartLine`), in both directions. A
+pty carries no parity setting, so only the baud rate is emulated this way. Between frames
+the line idles for at least one character time, as a display's firmware does while it
+makes the next frame: on a perfectly periodic stream without any idle a receiver that
+started mid-character could stay out of step for good.
 
 All pty I/O happens on the emulator's own thread; the public methods hand it work.
 """
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 import queue
@@ -33,6 +47,7 @@ from scan_ros.hardware.loadcell.parsers import (
 )
 from scan_ros.hardware.loadcell.units import from_newtons
 from scan_ros.hardware.pty_pair import PtyPair
+from scan_ros.hardware.uart import UartLine, line_baud
 
 ASCII_STYLES = ('status', 'a12e', 'plain')
 
@@ -69,7 +84,7 @@ def encode_ascii_line(value: float, unit_text: str, decimals: int, *, style: str
         number = f'{abs(value):07.{decimals}f}'
         if value < 0:
             number = '-' + number[1:]
-        body = ('WN' if net else 'WG') + ('    OL ' if overload else number) + unit_text
+        body = ('WN' if net else 'WG') + ('     OL' if overload else number) + unit_text
         checksum = True
     elif style == 'plain':
         body = 'OL' if overload else f'{value:+.{decimals}f} {unit_text}'
@@ -115,7 +130,9 @@ class LoadCellEmulator:
                  slaves: dict[int, dict[int, str]] | None = None,
                  register_format: RegisterFormat | None = None,
                  functions: tuple[int, ...] = (3, 4), reply_delay_s: float = 0.0,
-                 link_path: str | None = None, seed: int = 0) -> None:
+                 link_path: str | None = None, seed: int = 0, baud: int | None = None,
+                 repeat: int = 1,
+                 damage: Callable[[int, bytes], bytes] | None = None) -> None:
         if fmt not in FORMATS:
             raise ValueError(f'unknown load-cell format {fmt!r}')
         if fmt in CONTINUOUS_FORMATS and channel is None:
@@ -139,8 +156,16 @@ class LoadCellEmulator:
         self.functions = tuple(functions)
         self.reply_delay_s = reply_delay_s
         self.link_path = link_path
+        self.baud = baud
+        self.repeat = max(1, int(repeat))     # each reading sent this many times
         self.stable = True
         self.net = False
+        self._line = UartLine(baud) if baud else None   # display -> driver
+        self._repeats_left = 0
+        self._held: tuple[float, bool] = (0.0, False)
+        # every frame's shown value (±inf for overload): the truth for fault tests
+        self.damage = damage          # (frame index, frame) -> the bytes to send instead
+        self.sent_values: collections.deque[float] = collections.deque(maxlen=100_000)
         # counters
         self.frames_sent = 0
         self.requests = 0
@@ -207,6 +232,11 @@ class LoadCellEmulator:
         self.stop()
 
     # ---- faults (thread-safe) --------------------------------------------------------
+
+    def listener_baud(self) -> float | None:
+        """The baud rate the driver set on its end of the pty (None when unknown)."""
+        pty = self._pty
+        return None if pty is None else line_baud(pty.master_fd)
 
     def unplug(self) -> None:
         """Close the pty (the driver's port fails) and remove the stable link."""
@@ -280,9 +310,16 @@ class LoadCellEmulator:
                 continue
             if streaming and now >= next_frame:
                 if self._pty is not None:
-                    self._write(self._frame(now))
+                    self._send(self._frame(now), now)
                 next_frame = max(next_frame + period, now - period)
+                if self._line is not None:      # the wire carries one frame at a time,
+                    # and a display's firmware leaves a character of idle between frames
+                    # (a receiver that started mid-character finds its step again there)
+                    next_frame = max(next_frame, self._line.free_at_s + self._line.char_s)
             wait = max(0.0, next_frame - time.monotonic()) if streaming else 0.2
+            if self._line is not None and self._line.busy:
+                self._deliver(time.monotonic())
+                wait = min(wait, 0.005)
             fds = [self._wake_r] + ([self._pty.master_fd] if self._pty is not None else [])
             try:
                 ready, _, _ = select.select(fds, [], [], min(wait, 0.2))
@@ -295,6 +332,37 @@ class LoadCellEmulator:
                     pass
             if self._pty is not None and self._pty.master_fd in ready:
                 self._receive()
+
+    # ---- the wire (with ``baud``) ------------------------------------------------------
+
+    def _send(self, data: bytes, now: float) -> None:
+        """Frames onto the wire: at once without ``baud``; else at the display's rate,
+        resampled at the driver's rate when the two differ."""
+        line = self._line
+        if line is None:
+            self._write(data)
+            return
+        if self.listener_baud() in (None, self.baud) and not line.busy:
+            line.occupy(len(data), now)           # same rate: the bytes arrive as sent
+            self._write(data)
+        else:
+            line.send(data, now)
+            self._deliver(now)
+
+    def _deliver(self, now: float) -> None:
+        """What the driver's UART has received from the wire by ``now``."""
+        line = self._line
+        if line.busy:
+            self._write(line.receive(self.listener_baud() or self.baud, now))
+
+    def _burst(self, data: bytes, tx_baud: int | None, rx_baud: int | None) -> bytes:
+        """A burst with silence around it (a Modbus request or reply) as the other end's
+        UART receives it."""
+        if not tx_baud or not rx_baud or tx_baud == rx_baud:
+            return data
+        line = UartLine(tx_baud)
+        end = line.send(data, 0.0)
+        return line.receive(rx_baud, end + 12.0 / min(tx_baud, rx_baud))
 
     def _plug(self) -> None:
         if self._pty is not None:
@@ -336,7 +404,7 @@ class LoadCellEmulator:
             chunk = self._rng.randbytes(1024)
         else:
             frame = self._frame(time.monotonic())
-            chunk = frame * max(1, 1024 // len(frame))
+            chunk = frame * max(1, 1024 // max(1, len(frame)))
         try:
             select.select([], [self._pty.master_fd], [], 0.01)
         except (OSError, ValueError):
@@ -352,7 +420,14 @@ class LoadCellEmulator:
         return value + 0.0, overload
 
     def _frame(self, now: float) -> bytes:
-        value, overload = self._display_value(self.channel, now)
+        if self._repeats_left > 0:            # the display has no new conversion yet
+            self._repeats_left -= 1
+            value, overload = self._held
+        else:
+            value, overload = self._held = self._display_value(self.channel, now)
+            self._repeats_left = self.repeat - 1
+        if overload and self.fmt != 'ascii_line':
+            return b''      # no overload frame is documented for XK3190 formats 0, 1, 2
         corrupt = self._corrupt.pop(0) if self._corrupt else None
         if self.fmt == 'ascii_line':
             frame = encode_ascii_line(value, self.unit_text, self.decimals,
@@ -368,6 +443,9 @@ class LoadCellEmulator:
             frame = encode_xk3190_eq(value, self.decimals, self.fmt == 'xk3190_eq_reversed')
         if corrupt == 'partial':
             frame = frame[:len(frame) // 2]
+        self.sent_values.append(math.copysign(math.inf, value or 1.0) if overload else value)
+        if self.damage is not None:
+            frame = self.damage(self.frames_sent, frame)
         self.frames_sent += 1
         return frame
 
@@ -382,6 +460,8 @@ class LoadCellEmulator:
             return
         if self.fmt != 'modbus_rtu':
             return                    # a streaming display ignores what it is sent
+        if self.baud:
+            data = self._burst(data, self.listener_baud(), self.baud)
         self._rx = (self._rx + data)[-512:]
         while len(self._rx) >= 8:
             request, rest = self._rx[:8], self._rx[8:]
@@ -395,6 +475,8 @@ class LoadCellEmulator:
             if reply:
                 if self.reply_delay_s > 0:
                     time.sleep(self.reply_delay_s)
+                if self.baud:
+                    reply = self._burst(reply, self.baud, self.listener_baud())
                 self._write(reply)
 
     def _reply(self, request: bytes) -> bytes | None:
