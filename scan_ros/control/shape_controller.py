@@ -91,8 +91,10 @@ class ShapeControllerConfig:
         0.0, "the antagonist's tension (0: slack, as in the model's free bending) [N]",
         low=0.0, high=5.0, read_only=True)
     take_up_n: float = setting(
-        0.05, 'while a streamed goal is within take_up_rad of straight, the antagonist is '
-        'held at least this taut [N]', low=0.0, high=1.0)
+        0.2, 'while a streamed goal is within take_up_rad of straight, the antagonist is '
+        'held at least this taut, so it is not slack when it takes over (servo_node pulls a '
+        'slack cable in by at most (setpoint + max_overshoot_n) / stiffness per tension '
+        'reading: a low setpoint takes up slack slowly) [N]', low=0.0, high=1.0)
     take_up_rad: float = setting(
         0.6, 'see take_up_n [rad]', low=0.0, high=1.0)
     max_antagonist_excess_n: float = setting(
@@ -735,8 +737,12 @@ class ShapeController:
     def _aim(self, goal: float) -> float:
         """Where a step's ramp ends: short of the goal (a goal overshot costs a renewed
         approach, one fallen short a pull at rest), by ``first_approach_margin`` until a rest
-        has shown the model's error, by ``approach_margin`` after."""
+        has shown the model's error, by ``approach_margin`` after. With the feedback
+        switched off nothing would pull the rest in: the ramp ends at the goal (the
+        feedforward alone aims at it)."""
         cfg = self.config
+        if not self.feedback:
+            return goal
         margin = cfg.approach_margin if self._observed else cfg.first_approach_margin
         return goal * (1.0 - margin)
 

@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+INITIAL_COMPLIANCE = np.diag([1e-3, 1e-3])   # dS/dT before any secant [m/N]
+
 
 class _ModelFailedError(Exception):
     pass
@@ -89,7 +91,7 @@ class CableSolver:
         self._inputs_changed = True
         self._skip = 0                              # calls to hold before retrying the model
         self._backoff = 0
-        self._compliance = np.diag([1e-3, 1e-3])   # dS/dT estimate [m/N], refined by Broyden
+        self._compliance = INITIAL_COMPLIANCE.copy()  # dS/dT estimate [m/N], by Broyden
         self.sliding = 1                            # direction of the loaded cable's knots
         self._dominant = 0                          # the loaded cable
         self._direction = np.ones(2, dtype=int)     # per-cable motion direction (hysteretic)
@@ -176,8 +178,19 @@ class CableSolver:
         return True
 
     def _slide(self) -> None:
-        # start from the last solved state (after a failure, not from the held tensions)
-        t = self._good_tensions.copy() if self.status.held else self.tensions.copy()
+        """Newton on the tensions; when it does not converge with the kept compliance
+        estimate, once more from the initial estimate. A secant taken across a cable going
+        slack or taut can leave the estimate orders of magnitude too compliant; its Newton
+        steps are then too short to ever converge, and a cable pulled further stays at the
+        tension it had (a simulated cable that pulls in millimetres without loading)."""
+        if self._slide_from(self._good_tensions.copy() if self.status.held
+                            else self.tensions.copy(), final=False):
+            return
+        self._compliance = INITIAL_COMPLIANCE.copy()
+        self._slide_from(self._good_tensions.copy(), final=True)
+
+    def _slide_from(self, t: np.ndarray, final: bool) -> bool:
+        """One Newton run from ``t``; True when it ended (converged, held, or ``final``)."""
         shape, s = self.shape, self.shortening
         g = self._residual(t, s)
         fresh = False  # the shape at t comes from the model (not the previous step)
@@ -195,16 +208,22 @@ class CableSolver:
                     step = step * 0.5 if np.any(step) else step
             else:
                 self._hold(self._stretch_tensions(self.shortening))
-                return
+                return True
             s_new = self._shortening(shape_new)
             self._broyden(t_new - t, s_new - s)
             t, shape, s = t_new, shape_new, s_new
             g = self._residual(t, s)
             fresh = True
+        if fresh and self._converged(t, g):
+            self._accept(t, shape, s, g)
+            return True
+        if not final:
+            return False
         self.status.failures += 1
         self.status.last_error = ('tension solve did not converge '
                                   f'(residual {np.max(np.abs(g)):.2e} m)')
         self._accept(t, shape, s, g, converged=False)
+        return True
 
     # ----------------------------------------------------------------- pieces
     def _residual(self, t: np.ndarray, shortening: np.ndarray) -> np.ndarray:
