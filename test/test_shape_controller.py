@@ -38,14 +38,18 @@ def nominal_map():
     return ShapeMap(ScanModel(NOMINAL), 9.0, 0.0, step_n=0.1)
 
 
-def make_loop(shape_map, estimate=False, true_e=TRUE_E, true_mu=TRUE_MU, **config):
+def make_loop(shape_map, estimate=False, true_e=TRUE_E, true_mu=TRUE_MU, camera=True,
+              **config):
     clock = ManualClock()
     rig = SimulatedRig(SimRigConfig(youngs_modulus_pa=true_e, friction_coefficient=true_mu),
                        clock=clock)
     controller = ShapeController(shape_map, ShapeControllerConfig(**config))
     estimator = ShapeEstimator(NOMINAL) if estimate else None
-    return ShapeLoop(rig, clock, controller, estimator, control_hz=25.0, camera_fps=20.0,
+    loop = ShapeLoop(rig, clock, controller, estimator, control_hz=25.0, camera_fps=20.0,
                      camera_latency_s=0.1)
+    loop.camera_on = camera
+    loop.run(0.3)              # the camera's first frames are in before the first goal
+    return loop
 
 
 def true_angle(loop) -> float:
@@ -53,8 +57,7 @@ def true_angle(loop) -> float:
 
 
 def test_feedforward_only_without_a_tracked_tip_says_so(nominal_map):
-    loop = make_loop(nominal_map)
-    loop.camera_on = False
+    loop = make_loop(nominal_map, camera=False)
     loop.goal_angle(60 * DEG)
     loop.run(3.0)
     c = loop.controller
@@ -63,6 +66,20 @@ def test_feedforward_only_without_a_tracked_tip_says_so(nominal_map):
     # the model alone is off on this rig (the reason for the feedback)
     assert abs(true_angle(loop) - 60 * DEG) > 1.5 * DEG
     assert c.status()['feedback'] is True
+    # nothing would pull the rest in: the feedforward aims at the goal itself, not short
+    assert c.ref.target == pytest.approx(60 * DEG)
+
+
+def test_feedback_switched_off_aims_the_feedforward_at_the_goal(nominal_map):
+    loop = make_loop(nominal_map)
+    c = loop.controller
+    loop.goal_angle(45 * DEG)
+    assert c.ref.target < 45 * DEG * 0.95           # closed loop: approached short
+    c.set_feedback(False)
+    loop.goal_angle(90 * DEG)
+    assert c.ref.target == pytest.approx(90 * DEG)
+    loop.run(4.0)
+    assert c.mode == FEEDFORWARD and 'switched off' in c.message and c.settled
 
 
 def test_closed_loop_reaches_the_goal_the_model_alone_misses(nominal_map):

@@ -276,6 +276,7 @@ class ShapeController:
         self._stuck = False                # the knots hold a shape of the other branch
         self._observed = False             # a rest has shown the model's error
         self._last_tip_time: float | None = None
+        self._tip_seen_s: float | None = None   # capture time of the newest tracked tip
         self._tensions: deque[tuple[float, float, float]] = deque(maxlen=100)
         self._close_since: float | None = None    # tensions at their setpoints since
         self._rest_from = -math.inf        # tips captured from here on judge the rest
@@ -411,6 +412,8 @@ class ShapeController:
         if tensions_fresh and (not self._tensions or tension_time_s > self._tensions[-1][0]):
             self._tensions.append((tension_time_s, float(tensions_n.get(CABLE_A, math.nan)),
                                    float(tensions_n.get(CABLE_B, math.nan))))
+        if tip_m is not None and tip_time_s is not None:
+            self._tip_seen_s = tip_time_s
         if self.goal is None:
             self.mode, self.message = IDLE, 'no goal'
             return Output(None, IDLE, self.message)
@@ -737,14 +740,19 @@ class ShapeController:
     def _aim(self, goal: float) -> float:
         """Where a step's ramp ends: short of the goal (a goal overshot costs a renewed
         approach, one fallen short a pull at rest), by ``first_approach_margin`` until a rest
-        has shown the model's error, by ``approach_margin`` after. With the feedback
-        switched off nothing would pull the rest in: the ramp ends at the goal (the
-        feedforward alone aims at it)."""
+        has shown the model's error, by ``approach_margin`` after. Without the feedback to
+        pull the rest in (switched off, or no tracked tip when the goal comes) the ramp
+        ends at the goal: the feedforward alone aims at it."""
         cfg = self.config
-        if not self.feedback:
+        if not (self.feedback and self._tip_is_fresh()):
             return goal
         margin = cfg.approach_margin if self._observed else cfg.first_approach_margin
         return goal * (1.0 - margin)
+
+    def _tip_is_fresh(self) -> bool:
+        """A tracked tip arrived within ``tip_timeout_s`` of the last cycle."""
+        return self._tip_seen_s is not None and self._last_t is not None and \
+            self._last_t - self._tip_seen_s <= self.config.tip_timeout_s
 
     def _antagonist_excess(self, side: float) -> float:
         """How far the antagonist's measured tension is off its setpoint [N].
