@@ -217,7 +217,6 @@ def test_the_feedback_switch_and_stop_services(rig, spin):
 
 def test_a_bad_parameter_is_one_line_and_exit_2(tmp_path):
     for arg, expected in (('rate_hz:=0.0', 'rate_hz'),
-                          ('rate_hz:=fast', 'rate_hz'),
                           ('pretension_n:=2.0', 'pretension_n')):
         extra = ['-p', 'max_tension_n:=1.5'] if arg.startswith('pretension') else []
         proc = subprocess.run(

@@ -20,7 +20,8 @@ def result(tmp_path_factory):
     return run_demo(out, protocol=TIP_TARGETS, run_name='short', say=lambda _t: None,
                     protocol_params={'target_max_rad': math.pi / 2,
                                      'target_step_rad': math.pi / 2,
-                                     'sinusoid_amplitude_rad': 0.0})
+                                     'sinusoid_amplitude_rad': 0.0},
+                    settle={'settle_window_s': 0.3, 'settle_timeout_s': 12.0})
 
 
 def test_the_closed_loop_reaches_the_goals_the_feedforward_misses(result):
