@@ -28,15 +28,22 @@ def test_the_closed_loop_reaches_the_goals_the_feedforward_misses(result):
     assert result.state == 'finished'
     s = result.summary
     assert s['tip_targets_steps'] == 10
-    closed, opened = s['closed_loop_tip_error_mm'], s['open_loop_tip_error_mm']
-    assert closed['count'] >= 2 and opened['count'] >= 2, (closed, opened)
-    # the model alone misses 90 deg by millimetres on this rig; the loop by far less
-    assert opened['max'] > 0.5
-    assert closed['mean'] < 0.5 * opened['mean'], (closed, opened)
-    assert closed['max'] < opened['max']
     targets = s['tip_targets']['targets']
     assert {t['phase'] for t in targets} == {'open_loop', 'closed_loop'}
     assert all(t['mode'] == 'feedforward' for t in targets if t['phase'] == 'open_loop')
+    # every goal that moved, at the end of its step (settled or, on a busy machine, not
+    # yet: the summary's figures count the settled ones only)
+    errors = {phase: [t['tip_error_mm'] for t in targets if t['phase'] == phase
+                      and t['moved'] and t['goal_rad'] != 0.0] for phase in
+              ('open_loop', 'closed_loop')}
+    opened, closed = errors['open_loop'], errors['closed_loop']
+    table = [(t['label'], t['mode'], t['settled'], t['tip_error_mm']) for t in targets]
+    assert len(opened) == len(closed) == 2, table
+    # the model alone misses +-90 deg by millimetres on this rig; the loop by far less
+    assert min(opened) > 0.5, table
+    assert sum(closed) < 0.3 * sum(opened), table
+    assert max(closed) < min(opened), table
+    assert s['open_loop_tip_error_mm']['count'] >= 2
 
 
 def test_no_setpoint_at_the_tension_limit_nor_a_strain_above_its_limit(result):
