@@ -39,6 +39,7 @@ setup(
             'tension_node = scan_ros.nodes.tension_node:main',
             'servo_node = scan_ros.nodes.servo_node:main',
             'servo_scan = scan_ros.cli.servo_scan:main',
+            'shape_controller_node = scan_ros.nodes.shape_controller_node:main',
             'tension_probe = scan_ros.cli.tension_probe:main',
         ],
     },

@@ -121,3 +121,14 @@ bringup:
     bus_watchdog_s: 0.1         # protocol 2.0 only (the virtual bench's emulator has it)
     late_cycle_factor: 2.0
 # --- end of servo_node ---
+
+# --- shape_controller_node (owner: shape control; docs/interfaces.md "shape_controller_node") ---
+# Idle until a goal arrives on bending/goal or tip/goal; then it sends tension setpoints.
+/**/shape_controller_node:
+  ros__parameters:
+    max_tension_n: 9.0          # below servo_node's tension_limit_n (10 N)
+    pretension_n: 0.0
+    rate_hz: 25.0
+    feedback: true
+    estimate: true
+# --- end of shape_controller_node ---

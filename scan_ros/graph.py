@@ -4,9 +4,9 @@ Pure Python (no launch, no rclpy), so the launch files (launch/*.launch.py) and 
 (:mod:`scan_ros.nodes.process_bringup`) read the same rows and a test can check that what
 bringup runs is what a launch file runs.
 
-* ``hardware`` (config/real_rig.yaml, launch/scan_bench.launch.py): the five bench nodes,
+* ``hardware`` (config/real_rig.yaml, launch/scan_bench.launch.py): the six bench nodes,
   each opening its real device.
-* ``virtual_bench`` (config/virtual_bench.yaml, launch/scan_sim.launch.py): the same five
+* ``virtual_bench`` (config/virtual_bench.yaml, launch/scan_sim.launch.py): the same six
   nodes against the virtual bench, which sim_rig_node (``virtual_bench: true``) runs in its
   own process: the emulated servo bus and load-cell displays on ptys, the simulated camera
   on camera/image_raw, the XYZ stage on sim/tip_wrench.
@@ -54,11 +54,13 @@ TENSION_NODE = _node('tension_node')
 SERVO_NODE = _node('servo_node')
 CAMERA_NODE = _node('camera_node')
 MODEL_NODE = _node('model_node')
+SHAPE_CONTROLLER_NODE = _node('shape_controller_node')
 EXPERIMENT_NODE = _node('experiment_node')
 # the virtual bench: sim_rig_node reads the sim and virtual_bench sections of its own file
 VIRTUAL_BENCH_NODE = _node('sim_rig_node', params_file_parameter='config_file')
 
-BENCH_NODES = (TENSION_NODE, SERVO_NODE, CAMERA_NODE, MODEL_NODE, EXPERIMENT_NODE)
+BENCH_NODES = (TENSION_NODE, SERVO_NODE, CAMERA_NODE, MODEL_NODE, SHAPE_CONTROLLER_NODE,
+               EXPERIMENT_NODE)
 NODE_NAMES = tuple(spec.name for spec in BENCH_NODES)
 
 ROBOT_STATE_PUBLISHER = NodeSpec('robot_state_publisher', 'robot_state_publisher',
@@ -74,7 +76,8 @@ GRAPHS = {
 PARAMETER_FILES = {'hardware': 'real_rig.yaml', 'virtual_bench': 'virtual_bench.yaml'}
 
 STOP_ORDER = (('servo_node',), ('experiment_node',),
-              ('tension_node', 'camera_node', 'model_node'), ('sim_rig_node',))
+              ('tension_node', 'camera_node', 'model_node', 'shape_controller_node'),
+              ('sim_rig_node',))
 STOP_TIMEOUT_S = {'experiment_node': 25.0}    # its safe stop and the recording's close
 DEFAULT_STOP_TIMEOUT_S = 10.0
 

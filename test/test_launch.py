@@ -260,7 +260,7 @@ def test_stop_order_names_every_node_once_servo_first_devices_last():
     assert [s.name for s in stages[0]] == ['servo_node']
     assert [s.name for s in stages[-1]] == ['sim_rig_node']
     assert [s.name for s in graph.stop_stages(graph.GRAPHS['hardware'])[-1]] == \
-        ['tension_node', 'camera_node', 'model_node']
+        ['tension_node', 'camera_node', 'model_node', 'shape_controller_node']
 
 
 def test_parameter_file_sections_load_for_each_node():
@@ -298,10 +298,12 @@ def test_every_node_section_of_the_rig_files_is_valid(name, rig):
     from scan_ros.nodes.camera_node import CameraNodeConfig
     from scan_ros.nodes.model_node import ModelNodeConfig
     from scan_ros.nodes.servo_node import ServoNodeConfig
+    from scan_ros.nodes.shape_controller_node import ShapeControllerNodeConfig
     from scan_ros.nodes.sim_rig_node import SimRigNodeConfig
     path = ROOT / 'config' / name
     classes = {'tension_node': TensionNodeConfig, 'servo_node': ServoNodeConfig,
                'camera_node': CameraNodeConfig, 'model_node': ModelNodeConfig,
+               'shape_controller_node': ShapeControllerNodeConfig,
                'sim_rig_node': SimRigNodeConfig}
     for node in graph.NODE_NAMES + ('sim_rig_node',):
         if node == 'experiment_node':

@@ -151,6 +151,10 @@ class Bringup:
         if 'model_node' in wanted:
             from scan_ros.nodes.model_node import ModelNode
             self.nodes['model_node'] = ModelNode(**self._kwargs('model_node'))
+        if 'shape_controller_node' in wanted:
+            from scan_ros.nodes.shape_controller_node import ShapeControllerNode
+            self.nodes['shape_controller_node'] = ShapeControllerNode(
+                **self._kwargs('shape_controller_node'))
         if 'experiment_node' in wanted:
             from scan_ros.nodes.experiment_node import ExperimentNode
             node = ExperimentNode(**self._kwargs('experiment_node'))
@@ -209,8 +213,8 @@ class Bringup:
                 print(f'bringup: a callback failed while stopping: {type(exc).__name__}: '
                       f'{exc}', file=sys.stderr)
         # servo first: torque off straight on the bus, whatever ROS is doing
-        for name in ('servo_node', 'tension_node', 'camera_node', 'model_node',
-                     'experiment_node', 'sim_rig_node'):
+        for name in ('servo_node', 'shape_controller_node', 'tension_node', 'camera_node',
+                     'model_node', 'experiment_node', 'sim_rig_node'):
             node = self.nodes.get(name)
             if node is None:
                 continue
