@@ -20,6 +20,7 @@ Nothing here imports rclpy.
 from __future__ import annotations
 
 import datetime
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -408,3 +409,53 @@ def calibrate_checkerboard(images: Sequence[np.ndarray], cols: int, rows: int, s
 def _board_rms(h_board: np.ndarray, und_px: np.ndarray, obj2: np.ndarray) -> float:
     back = _apply_h(np.linalg.inv(h_board), obj2)
     return float(np.sqrt(np.mean(np.sum((back - und_px) ** 2, axis=1))))
+
+
+class PixelScale:
+    """How long a plane distance looks in the image, anywhere in it: the local Jacobian of
+    the pixel -> plane mapping on a coarse grid (lens distortion and perspective vary it
+    smoothly), interpolated bilinearly."""
+
+    def __init__(self, cal: PlaneCalibration, step_px: float = 16.0) -> None:
+        self.step = float(step_px)
+        xs = np.arange(0.0, cal.width + self.step, self.step)
+        ys = np.arange(0.0, cal.height + self.step, self.step)
+        gx, gy = np.meshgrid(xs, ys)
+        pts = np.column_stack([gx.ravel(), gy.ravel()])
+        e = 0.5
+        plane = cal.pixels_to_plane(np.vstack([pts - (e, 0), pts + (e, 0), pts - (0, e),
+                                               pts + (0, e)]))
+        k = len(pts)
+        du = (plane[k:2 * k] - plane[:k]) / (2 * e)          # d(plane)/d(u)
+        dv = (plane[3 * k:] - plane[2 * k:3 * k]) / (2 * e)  # d(plane)/d(v)
+        # (rows, cols, 4): [dx/du, dx/dv, dz/du, dz/dv]
+        self.grid = np.stack([du[:, 0], dv[:, 0], du[:, 1], dv[:, 1]], axis=1).reshape(
+            len(ys), len(xs), 4)
+        self.rows, self.cols = len(ys), len(xs)
+
+    def jacobian(self, x: float, y: float) -> tuple[float, float, float, float]:
+        """d(plane)/d(pixel) at (x, y): (dx/du, dx/dv, dz/du, dz/dv) [m/px]."""
+        gx = min(max(x / self.step, 0.0), self.cols - 1.000001)
+        gy = min(max(y / self.step, 0.0), self.rows - 1.000001)
+        i, j = int(gy), int(gx)
+        fy, fx = gy - i, gx - j
+        g = self.grid
+        a = g[i, j] * (1 - fx) + g[i, j + 1] * fx
+        b = g[i + 1, j] * (1 - fx) + g[i + 1, j + 1] * fx
+        m = (a * (1 - fy) + b * fy).tolist()
+        return m[0], m[1], m[2], m[3]
+
+    def width_px(self, length_m: float, x: float, y: float, tx: float, ty: float) -> float:
+        """How wide a band ``length_m`` wide in the plane looks at pixel (x, y) across the
+        image direction (tx, ty) it runs along [px]."""
+        a, b, c, d = self.jacobian(x, y)
+        # the band's direction and normal in the plane
+        px_, pz = a * tx + b * ty, c * tx + d * ty
+        norm = math.hypot(px_, pz)
+        if norm <= 0:
+            return 0.0
+        nx, nz = -pz / norm, px_ / norm
+        # one pixel across the image direction, in plane metres along the band's normal
+        ux, uy = -ty, tx
+        across = abs(nx * (a * ux + b * uy) + nz * (c * ux + d * uy))
+        return length_m / across if across > 0 else 0.0

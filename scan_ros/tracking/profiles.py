@@ -1,28 +1,37 @@
-"""Where the tube crosses a short strip across it: edge pairs in a colour profile.
+"""Where the tube crosses a short strip across it, given the width it must have there.
 
 A cross profile is a strip of parallel lines across the predicted centreline, about one
-joint pitch long (0.6 diameters: an open notched tube averages to one silhouette),
-sampled in the image's own colours (grey images work too) and summed along the tube. The
-tube is found by its two edges, not by a threshold between one global foreground and
-background level, so that
+joint pitch long (0.6 diameters: an open notched tube averages to one silhouette), sampled
+in the image's own colours (grey images work too) and averaged along the tube. Edges are
+steps in colour between box means on either side (a box-difference filter 0.15 diameters
+wide), located at the peak of the step's size to a fraction of a pixel.
 
-* it may be darker or brighter than the background, or differ only in hue
-  (``polarity`` auto; dark or bright are only preferred), and shading across the tube or
-  a gradient along the table do not move it;
-* an edge is a step in colour between the box means on its two sides (a box-difference
-  filter 0.15 diameters wide), located at the peak of the step's size to a fraction of a
-  pixel; the step's size is the edge contrast in grey levels;
-* the tube is the pair of edges of the tube's width whose inside differs from both
-  outsides the same way, nearest the prediction; contrast only has to pass
-  ``min_contrast`` (a highlight along the tube or a cable behind it has stronger edges
-  than the tube's own). A cast shadow beside the tube is told apart by its width (tube and
-  shadow together are too wide) and by where it is (beside the prediction, not on it); a
-  thin cable or a ruler's edge has no partner edge a diameter away.
+The tube's width in the image is known: the manipulator's diameter seen through the
+calibration at that place and in that direction. So the tube is
 
-When no pair fits, one edge with the tube's colour on its inner side and the known width
-may place the tube (the other edge lost against something of the tube's colour), and
-:meth:`CrossProfiler.match` finds the tube by its look. Only the strip is read, so the
-cost does not grow with the image size. Nothing here imports rclpy.
+* a **pair** of edges about that far apart (-12 % to +12 %) whose inside differs from both
+  outsides (darker, brighter, or only in hue: no global polarity is assumed; ``dark`` or
+  ``bright`` only prefer one), nearest the prediction. A pair clearly narrower than the
+  tube has one edge inside the tube: its shaded side merging into a background of its own
+  colour (a white tube lit from one side on dark cloth), where the step the filter finds is
+  the shading across the tube, not its outline. Then the centre is placed from the
+  stronger edge and the known width, not halfway between the two;
+* or one **edge** of the tube's kind, where the other one is lost altogether: the tube's
+  colour on its inner side, what was beside the tube on its outer side; its centre is the
+  known width away;
+* or, with neither, the **band** of the tube's width that differs most from what lies
+  beside the tube (an open notched tube on a background of its own colour has weak outer
+  edges and strong ones inside; the strip averages its notches into a band of mixed
+  colours).
+
+Which candidate continues the tube decides on the tube's look so far (``TubeLook``: its
+inside and the background on either side, running means along the walk): a cable across it,
+a ruler behind it or its shadow beside it do not look like the tube between two edges a
+tube's width apart. A profile whose inside alone differs (edges and both sides as before)
+is the tube with something painted on it (a marker dot) and is taken without learning its
+colour. Only the strip is read, so the cost does not grow with the image size; the few
+candidates of a profile are weighed in plain Python (cheaper than numpy on a handful of
+numbers). Nothing here imports rclpy.
 """
 
 from __future__ import annotations
@@ -34,7 +43,40 @@ import cv2
 import numpy as np
 
 POLARITIES = ('auto', 'dark', 'bright')
-STAIRCASE = 0.3
+NONE, SINGLE, ANCHORED, PAIR, BAND = -1, 0, 1, 2, 3   # how a profile placed the tube
+
+
+def _d2(a: list, b: list) -> float:
+    """Mean squared difference of two colours (lists of 1 or 3 channels)."""
+    if len(a) == 3:
+        x, y, z = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+        return (x * x + y * y + z * z) * (1.0 / 3.0)
+    x = a[0] - b[0]
+    return x * x
+
+
+@dataclass
+class TubeLook:
+    """Running colours of the tube (inside) and of what lies left and right of it."""
+
+    inside: list
+    left: list
+    right: list
+    contrast: float = 0.0       # the larger of the tube's two steps to its sides [grey]
+
+    def __post_init__(self) -> None:
+        self.contrast = math.sqrt(max(_d2(self.inside, self.left),
+                                      _d2(self.inside, self.right)))
+
+    def blend(self, hit: ProfileHit, rate: float) -> None:
+        """Move the running colours towards a profile's (not the inside if it is painted)."""
+        keep = 1.0 - rate
+        if not hit.painted:
+            self.inside = [keep * a + rate * b for a, b in zip(self.inside, hit.inside)]
+        self.left = [keep * a + rate * b for a, b in zip(self.left, hit.left)]
+        self.right = [keep * a + rate * b for a, b in zip(self.right, hit.right)]
+        self.contrast = math.sqrt(max(_d2(self.inside, self.left),
+                                      _d2(self.inside, self.right)))
 
 
 @dataclass
@@ -42,25 +84,14 @@ class ProfileHit:
     """The tube in one cross profile (pixels across the profile, colours 0-255)."""
 
     offset_px: float            # tube centre from the profile's centre, along its normal
-    width_px: float
-    contrast: float             # geometric mean of the two edge steps [grey levels]
-    colours: np.ndarray         # (3 + k, C): inside, just outside the left edge (negative
-    #                             offsets), just outside the right edge, then the tube at the
-    #                             k shares ``across`` of its width from its centre
-    edges: int = 2              # 1: only one edge was seen (the other merged into something),
-    #                             0: found by its appearance (see CrossProfiler.match)
-
-    @property
-    def inside(self) -> np.ndarray:
-        return self.colours[0]
-
-
-def _dist2(a: list, b: list) -> float:
-    """Squared distance of two short colour lists (cheaper than numpy for 3 values)."""
-    if len(a) == 3:
-        d0, d1, d2 = a[0] - b[0], a[1] - b[1], a[2] - b[2]
-        return d0 * d0 + d1 * d1 + d2 * d2
-    return sum((x - y) * (x - y) for x, y in zip(a, b, strict=True))
+    width_px: float             # distance of the two edges found (the known width: one edge)
+    contrast: float             # tube to background [grey levels]
+    inside: list                # mean colour of the tube
+    left: list                  # just beyond its left edge (negative offsets)
+    right: list                 # just beyond its right edge
+    kind: int = PAIR            # SINGLE, ANCHORED, PAIR or BAND
+    score: float = 0.0
+    painted: bool = False       # inside unlike the tube's so far, all else as before
 
 
 class CrossProfiler:
@@ -68,34 +99,33 @@ class CrossProfiler:
 
     LINES = 7                      # parallel lines per profile, averaged
     WEAK_EDGE = 0.35               # the weaker edge may have this share of min_contrast
-    MAX_PEAKS = 8                  # strongest edge candidates considered per profile
+    PEAKS = 8                      # strongest edge candidates considered per profile
+    NARROW = 0.95                  # a pair narrower than this share of the width is shaded
+    WIDTH_RANGE = (0.88, 1.12)     # pair widths considered, shares of the known width
+    STAIRCASE = 0.3                # weight of a pair whose inside lies between its outsides
+    SPREAD = 0.15                  # prior on the centre's offset from the prediction [D]
 
-    def __init__(self, diameter_px: float, step_px: float, min_contrast: float,
-                 polarity: str = 'auto', across: tuple[float, ...] = (0.0,)) -> None:
+    def __init__(self, diameter_px: float, min_contrast: float, polarity: str = 'auto'
+                 ) -> None:
         if polarity not in POLARITIES:
             raise ValueError(f'polarity must be one of {", ".join(POLARITIES)}')
         d = float(diameter_px)
         self.diameter_px = d
-        self.across = np.asarray(across, np.float64)
-        self._across_list = [float(f) for f in across]
         self.min_contrast = float(min_contrast)
         self.polarity = polarity
         self.half = 1.6 * d + 4.0                       # half length of a profile [px]
         spacing = 0.5 if d < 16 else min(1.5, d / 32.0)
         n = int(min(160, max(24, np.ceil(2 * self.half / spacing))))
-        s = np.linspace(-self.half, self.half, n).astype(np.float32)
         self.n = n
-        self.ds = float(s[1] - s[0])
-        self.s = s
+        self.ds = 2.0 * self.half / (n - 1)
+        self.x = np.arange(n) * self.ds - self.half     # sample offsets across [px]
         # along the tube the strip spans about one joint pitch (0.6 diameters), so that an
         # open notched tube averages to one silhouette
-        a = 0.3 * d
-        o = np.linspace(-a, a, self.LINES).astype(np.float32)
-        self._along = float(a)                          # half the strip's length along
-        self._line_gap = float(o[1] - o[0]) if self.LINES > 1 else 0.0
+        self._along = 0.3 * d
+        self._line_gap = 2.0 * self._along / (self.LINES - 1)
         # box half-width of the step detector, in samples
         self.h = h = int(max(1, round(0.15 * d / self.ds)))
-        self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[:, None]
+        self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[:, None] / h
 
     @property
     def along_half(self) -> float:
@@ -105,8 +135,8 @@ class CrossProfiler:
     # --- sampling -----------------------------------------------------------------------
     def sample(self, image: np.ndarray, cx: float, cy: float, dx: float, dy: float
                ) -> tuple[np.ndarray, int, int]:
-        """Profile across direction (dx, dy) at (cx, cy): (n, C) sums of the lines' colours
-        and the index range [k0, k1) of samples that lie inside the image."""
+        """Profile across direction (dx, dy) at (cx, cy): (n, C) mean colours of the lines
+        and the index range [k0, k1) of samples whose lines all lie inside the image."""
         half, a, ds, da = self.half, self._along, self.ds, self._line_gap
         # strip sample (k, l) -> image point; one warpAffine reads the whole strip
         ox, oy = cx + half * dy - a * dx, cy - half * dx - a * dy
@@ -114,7 +144,7 @@ class CrossProfiler:
         raw = cv2.warpAffine(image, m, (self.n, self.LINES),
                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                              borderMode=cv2.BORDER_REPLICATE)
-        v = np.add.reduce(raw, axis=0, dtype=np.float32)
+        v = np.add.reduce(raw, axis=0, dtype=np.float32) * (1.0 / self.LINES)
         if v.ndim == 1:
             v = v[:, None]
         h, w = image.shape[:2]
@@ -137,259 +167,211 @@ class CrossProfiler:
         return v, int(idx[0]), int(idx[-1]) + 1
 
     # --- edges --------------------------------------------------------------------------
-    def steps(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Box-difference steps of a profile of line sums ``v`` (n, C).
-
-        Returns the (n, C) step vectors (box sums: ``h`` samples after k minus the ``h``
-        before; meaningful for h <= k < n - h) and the (n,) squared step sizes;
-        ``sqrt(size2) * step_scale(C)`` is the step in grey levels.
-        """
+    def steps(self, v: np.ndarray) -> np.ndarray:
+        """Box-difference step sizes (n,) of a profile (n, C) in grey levels (RMS over the
+        channels; meaningful for h <= index < n - h)."""
         step = cv2.filter2D(v, -1, self._kernel, borderType=cv2.BORDER_REPLICATE)
         if step.ndim == 1:
             step = step[:, None]
-        return step, np.einsum('ij,ij->i', step, step)
+        return np.sqrt(np.einsum('ij,ij->i', step, step) * (1.0 / step.shape[1]))
 
-    def step_scale(self, channels: int) -> float:
-        """Factor from a box-sum step size to grey levels (RMS over the channels)."""
-        return 1.0 / (self.h * self.LINES * math.sqrt(channels))
-
-    def locate(self, v: np.ndarray, k0: int = 0, k1: int | None = None,
-               predicted_px: float = 0.0, width_px: float | None = None,
-               reach: float = 0.3, colours: np.ndarray | None = None) -> ProfileHit | None:
-        """The tube in profile ``v`` (line sums from :meth:`sample`) near ``predicted_px``.
-
-        ``width_px`` is the width expected (the tube's recent width; default its diameter);
-        ``reach`` how far from the prediction its centre may be [diameters]. With the
-        tube's running ``colours`` (inside, left, right, ...: see :class:`ProfileHit`) and
-        its width, one edge may do when the other one is lost against something of the
-        tube's colour (a white ruler behind a white tube, its own shadow touching it): the
-        edge must be where the tube's edge is expected, step between the same colours as
-        before, with the tube's colour inside.
-        None when no pair of edges about that far apart with ``min_contrast`` is there.
-        """
-        n, h = self.n, self.h
-        k1 = n if k1 is None else k1
-        step, size2 = self.steps(v)
-        lo, hi = max(k0 + h, 1), min(k1 - h - 1, n - 1)
+    def edges(self, size: np.ndarray, k0: int, k1: int) -> tuple[list, list]:
+        """The strongest peaks of the step size above the weak-edge floor, in increasing
+        position: (offsets [px] to a fraction of a sample, step sizes)."""
+        h = self.h
+        lo, hi = max(k0 + h, 1), min(k1 - h - 1, self.n - 1)
         if hi - lo < 2:
-            return None
-        scale = self.step_scale(v.shape[1])
-        weak = self.WEAK_EDGE * self.min_contrast
-        floor2 = (weak / scale) ** 2
-        d = size2[lo - 1:hi + 1]
+            return [], []
+        d = size[lo - 1:hi + 1]
         mid = d[1:-1]
-        peak = mid >= d[:-2]
-        peak &= mid > d[2:]
-        peak &= mid >= floor2
+        peak = (mid >= d[:-2]) & (mid > d[2:]) & (mid >= self.WEAK_EDGE * self.min_contrast)
         found = lo + np.flatnonzero(peak)
-        if colours is not None and len(found) == 1:
-            found = np.array([found[0], found[0]])   # one edge: see _one_edge
-        if len(found) > self.MAX_PEAKS:
-            found = np.sort(found[np.argsort(size2[found])[-self.MAX_PEAKS:]])
-        peaks = found.tolist()
-        count = len(peaks)
-        if count < 2:
-            return None
-        sq = size2.tolist()
-        sizes, pos_px = [], []
+        if len(found) > self.PEAKS:
+            found = np.sort(found[np.argsort(size[found])[-self.PEAKS:]])
+        sq = size.tolist()
+        pos, sizes = [], []
         ds, half = self.ds, self.half
-        for k in peaks:
-            a, b, c = math.sqrt(sq[k - 1]), math.sqrt(sq[k]), math.sqrt(sq[k + 1])
+        for k in found.tolist():
+            a, b, c = sq[k - 1], sq[k], sq[k + 1]
             den = a - 2.0 * b + c
             frac = 0.5 * (a - c) / den if den < 0 else 0.0
-            frac = -0.5 if frac < -0.5 else (0.5 if frac > 0.5 else frac)
-            sizes.append(b * scale)
-            pos_px.append((k + frac) * ds - half)
-        width = self.diameter_px if width_px is None else float(width_px)
-        g = step[peaks].tolist()
-        gsum = [sum(x) for x in g] if self.polarity != 'auto' else None
-        lo_w, hi_w = 0.7 * width, 1.4 * width
-        polarity = self.polarity
-        # the width seen along the walk is known to a few percent: a pair 10 % wider is a
-        # tube with its shadow or a cable alongside, not the tube
-        spread_w = (0.12 if width_px is None else 0.08) * width
-        reach, spread_c = reach * self.diameter_px, 0.15 * self.diameter_px
+            pos.append((k + (-0.5 if frac < -0.5 else (0.5 if frac > 0.5 else frac))) * ds
+                       - half)
+            sizes.append(b)
+        return pos, sizes
+
+    # --- the tube -----------------------------------------------------------------------
+    def find(self, v: np.ndarray, k0: int, k1: int, width_px: float, reach_px: float,
+             look: TubeLook | None = None) -> ProfileHit | None:
+        """The tube in profile ``v`` (from :meth:`sample`) within ``reach_px`` of its
+        centre, ``width_px`` wide; None if nothing there is the tube (see the module docs).
+        ``look`` (the tube so far) is needed for single edges, bands and painted stretches.
+        """
+        size = self.steps(v)
+        pos, sizes = self.edges(size, k0, k1)
+        if not pos and look is None:
+            return None
+        cs = np.cumsum(v, axis=0, dtype=np.float64).tolist()
+        cs.insert(0, [0.0] * v.shape[1])
+        inv, half = 1.0 / self.ds, self.half
+
+        def box(a_px: float, b_px: float) -> list | None:
+            a = int((a_px + half) * inv + 0.5)
+            b = int((b_px + half) * inv + 0.5)
+            a = k0 if a < k0 else (k1 if a > k1 else a)
+            b = k0 if b < k0 else (k1 if b > k1 else b)
+            if b - a < 1:
+                return None
+            s = 1.0 / (b - a)
+            return [(y - x) * s for x, y in zip(cs[a], cs[b])]
+
+        w = float(width_px)
+        best = self._pairs(box, pos, sizes, w, reach_px, look) if len(pos) > 1 else None
+        if look is None:
+            return best
+        if best is None:
+            best = self._band(v, k0, k1, w, reach_px, look)
+        if best is None or best.kind != PAIR:
+            single = self._singles(box, pos, w, reach_px, look)
+            if single is not None and (best is None or single.score > best.score):
+                best = single
+        return best
+
+    def _pairs(self, box, pos: list, sizes: list, w: float, reach: float,
+               look: TubeLook | None) -> ProfileHit | None:
+        """The best pair of edges a tube's width apart (see the module docs)."""
+        floor = self.min_contrast
+        weak = self.WEAK_EDGE * floor
+        lo_w, hi_w = self.WIDTH_RANGE[0] * w, self.WIDTH_RANGE[1] * w
+        spread = self.SPREAD * self.diameter_px
+        m = 0.15 * w
+        tube = max(look.contrast, 2.5 * floor) if look is not None else 0.0
         best, best_score = None, 0.0
+        count = len(pos)
         for i in range(count - 1):
-            pi, gi = pos_px[i], g[i]
+            a = pos[i]
             for j in range(i + 1, count):
-                wij = pos_px[j] - pi
+                b = pos[j]
+                wij = b - a
                 if wij < lo_w:
                     continue
                 if wij > hi_w:
                     break
-                # polarity on average over both sides, and only preferred: the background
-                # behind a tube changes along it (a white ruler behind part of a white tube)
-                wrong_way = False
-                if polarity != 'auto':
-                    rise = gsum[i] - gsum[j]          # (inside - left) + (inside - right)
-                    wrong_way = (rise >= 0) if polarity == 'dark' else (rise <= 0)
-                # the inside differs from both outsides the same way (shading and a shadow
-                # on one side change how much, not which way); else it lies between them in
-                # colour: a tube in front of an edge (a ruler's, a shadow's) looks like that,
-                # and so does a step between two backgrounds: taken only if nothing better
-                off = 0.5 * (pi + pos_px[j]) - predicted_px
-                if abs(off) > reach:
+                if abs(0.5 * (a + b)) > reach + 0.5 * abs(w - wij):
                     continue
-                lo_c = min(sizes[i], sizes[j])
-                if lo_c < weak:
+                inside, left, right = box(a + m, b - m), box(a - 2.5 * m, a - m), \
+                    box(b + m, b + 2.5 * m)
+                if inside is None or left is None or right is None:
                     continue
-                between = sum(x * y for x, y in zip(gi, g[j], strict=True)) >= 0.0
-                contrast = math.sqrt(sizes[i] * sizes[j])
-                # where and how wide decide; contrast only a little (a highlight along the
-                # tube or a cable behind it has stronger edges than the tube's own)
-                score = math.sqrt(contrast) * math.exp(-((wij - width) / spread_w) ** 2
-                                            - (off / spread_c) ** 2)
-                if between:
-                    score *= STAIRCASE
-                if wrong_way:
+                cl2, cr2 = _d2(inside, left), _d2(inside, right)
+                if min(cl2, cr2) < weak * weak or cl2 * cr2 < floor ** 4:
+                    continue
+                # one side merging into the background (the pair clearly narrower than the
+                # tube): the centre from the stronger edge and the known width
+                narrow = wij < self.NARROW * w
+                if narrow:
+                    centre = a + 0.5 * w if cl2 * sizes[i] ** 2 >= cr2 * sizes[j] ** 2 \
+                        else b - 0.5 * w
+                else:
+                    centre = 0.5 * (a + b)
+                if abs(centre) > reach:
+                    continue
+                painted = False
+                if look is not None and _d2(inside, look.inside) > 0.25 * tube * tube:
+                    # the tube with something on it: its edges at the known width, both
+                    # sides as they were
+                    if abs(wij - w) <= 0.05 * w and \
+                            _d2(left, look.left) <= 0.0625 * tube * tube and \
+                            _d2(right, look.right) <= 0.0625 * tube * tube:
+                        painted = True
+                    else:
+                        continue
+                gi, gl, gr = sum(inside), sum(left), sum(right)
+                score = math.sqrt(math.sqrt(math.sqrt(cl2 * cr2)))
+                # the inside lies between its outsides: a tube in front of an edge (a
+                # ruler's, a shadow's) looks like that, and so does a step between two
+                # backgrounds
+                if (gi - gl) * (gi - gr) < 0.0 and \
+                        sum((x - y) * (x - z) for x, y, z in zip(inside, left, right)) < 0.0:
+                    score *= self.STAIRCASE
+                if self.polarity != 'auto' and (gi < 0.5 * (gl + gr)) != \
+                        (self.polarity == 'dark'):
                     score *= 0.3
+                score *= math.exp(-((wij - w) / (0.06 * w)) ** 2 - (centre / spread) ** 2)
                 if score > best_score:
-                    best, best_score = (i, j, wij, contrast), score
-        pair = None if best is None or best[3] < self.min_contrast else \
-            self._pair_hit(v, peaks, pos_px, best)
-        if colours is not None and width_px is not None and (
-                pair is None or not self.consistent(pair, colours, width)):
-            single = self._one_edge(v, step, peaks, pos_px, predicted_px, width, reach,
-                                    spread_c, colours)
-            if single is not None:
-                return single
-        return pair
+                    best_score = score
+                    best = ProfileHit(centre, wij, math.sqrt(math.sqrt(cl2 * cr2)), inside,
+                                      left, right, ANCHORED if narrow else PAIR, score,
+                                      painted)
+        return best
 
-    def consistent(self, hit: ProfileHit, colours: np.ndarray, width: float) -> bool:
-        """The hit continues the tube: its width, and its inside the tube's colour."""
-        if abs(hit.width_px - width) > 0.08 * width:
-            return False
-        inside, left, right = colours[:3].tolist()
-        own = hit.colours[0].tolist()
-        contrast2 = max(_dist2(left, inside), _dist2(right, inside),
-                        (2.5 * self.min_contrast) ** 2)
-        return _dist2(own, inside) <= 0.25 * contrast2
-
-    def _pair_hit(self, v: np.ndarray, peaks: list, pos_px: list, best: tuple) -> ProfileHit:
-        """The hit of a chosen pair, with its colours read off box means of the profile."""
-        n, h, ds, half = self.n, self.h, self.ds, self.half
-        i, j, wij, contrast = best
-        pa, pb = peaks[i], peaks[j]
-        centre = 0.5 * (pos_px[i] + pos_px[j])
-        # colours: the tube's middle (a box 0.3 D wide: a highlight along it is averaged in),
-        # one box beyond each edge, and the tube across at fixed shares of its width (its
-        # shading and highlights: what each axial line should see on the tube at its end)
-        top = n - 1
-        a0, a1 = pa + h, pb - h + 1                       # the tube between its edge zones
-        if a1 <= a0:
-            a0, a1 = (pa + pb) // 2, (pa + pb) // 2 + 1
-        b0, b1 = max(pa - 2 * h, 0), max(pa - h, 1)       # a box beyond each edge
-        c0, c1 = min(pb + h + 1, top - 1), min(pb + 2 * h + 1, top)
-        b1, a0 = min(b1, a0), max(a0, b1)
-        a1, c0 = min(a1, c0), max(c0, a1)
-        if b0 >= b1:
-            b0 = max(b1 - 1, 0)
-        sums = np.add.reduceat(v, [b0, b1, a0, a1, c0, c1], axis=0)[[2, 0, 4]]
-        counts = np.array([[a1 - a0], [b1 - b0], [c1 - c0]], np.float32)
-        across = [min(max(int(round((centre + half + f * wij) / ds)), 0), top)
-                  for f in self._across_list]
-        colours = np.concatenate([sums / np.maximum(counts, 1.0), v[across]]) \
-            * (1.0 / self.LINES)
-        return ProfileHit(centre, wij, contrast, colours)
-
-    def _one_edge(self, v: np.ndarray, step: np.ndarray, peaks: list, pos_px: list,
-                  predicted_px: float, width: float, reach: float, spread_c: float,
-                  colours: np.ndarray) -> ProfileHit | None:
-        """The tube from a single edge, or None (see :meth:`locate`).
-
-        The edge must be where one of the tube's edges is expected, clearly stronger than
-        ``min_contrast``, with the tube's colour on its inner side over the tube's width
-        and something else on its outer side: what is beyond may have changed (the tube
-        leaving a ruler behind it) and the other edge be lost against it.
-        """
-        n, h, ds, half = self.n, self.h, self.ds, self.half
-        inside = colours[0]
-        unit = 1.0 / (h * self.LINES)                 # box sums -> colour steps
-        inv = 1.0 / self.LINES
-        least = 2.0 * self.min_contrast * math.sqrt(len(inside))
+    def _singles(self, box, pos: list, w: float, reach: float, look: TubeLook
+                 ) -> ProfileHit | None:
+        """The tube beside one edge: the tube's colour on its inner side, what was beside
+        the tube on its outer side; its centre the known width away."""
+        tube2 = max(look.contrast, 2.5 * self.min_contrast) ** 2
+        least2 = (2.0 * self.min_contrast) ** 2
+        spread = self.SPREAD * self.diameter_px
         best, best_score = None, 0.0
-        for idx, k in enumerate(dict.fromkeys(peaks)):
-            gn = float(np.linalg.norm(step[k])) * unit
-            if gn < least:
-                continue
-            for sign in (0.5, -0.5):                   # left edge: the tube to its right
-                centre = pos_px[idx] + sign * width
-                off = centre - predicted_px
-                if abs(off) > max(reach, 0.5 * self.diameter_px):
+        for e in pos:
+            for side in (-1.0, 1.0):          # -1: a left edge (the tube right of it)
+                centre = e - side * 0.5 * w
+                if abs(centre) > reach:
                     continue
-                # the tube's colour from this edge to the middle, not beyond the edge
-                a = k + 1 if sign > 0 else max(k - int(0.5 * width / ds), 0)
-                b = min(k + int(0.5 * width / ds), n) if sign > 0 else k
-                outer = v[max(k - 2 * h, 0):max(k - 1, 1)] if sign > 0 else v[k + 2:k + 2 * h + 1]
-                if b - a < 2 or len(outer) == 0:
+                if side < 0:
+                    inner, outer, beside = box(e + 0.1 * w, e + 0.45 * w), \
+                        box(e - 0.4 * w, e - 0.1 * w), look.left
+                else:
+                    inner, outer, beside = box(e - 0.45 * w, e - 0.1 * w), \
+                        box(e + 0.1 * w, e + 0.4 * w), look.right
+                if inner is None or outer is None:
                     continue
-                tube_side = v[a:b].mean(axis=0) * inv
-                if float(np.linalg.norm(tube_side - inside)) > 0.3 * gn:
+                step2 = _d2(inner, outer)
+                if step2 < least2 or _d2(inner, look.inside) > 0.09 * tube2 or \
+                        _d2(outer, beside) > 0.09 * tube2:
                     continue
-                if float(np.linalg.norm(outer.mean(axis=0) * inv - inside)) < 0.6 * gn:
-                    continue
-                score = math.exp(-(off / spread_c) ** 2) * math.sqrt(gn)
+                score = 0.5 * math.sqrt(math.sqrt(math.sqrt(step2))) * \
+                    math.exp(-(centre / spread) ** 2)
                 if score > best_score:
-                    best, best_score = (centre, gn), score
-        if best is None:
-            return None
-        centre, gn = best
-        across = np.clip(np.rint((centre + half + self.across * width) / ds), 0, n - 1)
-        out = np.vstack([v[int(np.clip(round((centre + half) / ds), 0, n - 1))][None],
-                         v[across.astype(int)]]) * inv
-        hit_colours = np.vstack([out[:1], colours[1:3], out[1:]])
-        return ProfileHit(centre, width, gn / math.sqrt(len(inside)), hit_colours, edges=1)
+                    best_score = score
+                    left, right = (outer, look.right) if side < 0 else (look.left, outer)
+                    best = ProfileHit(centre, w, math.sqrt(step2), inner, left, right,
+                                      SINGLE, score)
+        return best
 
-    # --- appearance ---------------------------------------------------------------------
-    def template(self, v: np.ndarray, hit: ProfileHit) -> np.ndarray | None:
-        """The tube's look across it, edges and a margin included: (m, C) colours around
-        the hit's centre, for :meth:`match` (None if the profile does not reach that far)."""
-        c = (hit.offset_px + self.half) / self.ds
-        m = int(round(0.75 * hit.width_px / self.ds))
-        a, b = int(round(c)) - m, int(round(c)) + m + 1
-        if a < 0 or b > self.n:
+    def _band(self, v: np.ndarray, k0: int, k1: int, w: float, reach: float,
+              look: TubeLook) -> ProfileHit | None:
+        """The band of the tube's width that differs most from what lies beside the tube,
+        where no pair of edges is."""
+        n, ds, half = self.n, self.ds, self.half
+        ch = v.shape[1]
+        mid = (n - 1) // 2
+        ref = np.empty((n, ch), np.float32)
+        ref[:mid + 1] = look.left
+        ref[mid + 1:] = look.right
+        diff = v - ref
+        cap = max(0.5 * look.contrast, 2.0 * self.min_contrast)
+        f = np.minimum(np.sqrt(np.einsum('ij,ij->i', diff, diff) * (1.0 / ch)), cap)
+        f[:k0] = 0.0
+        f[k1:] = 0.0
+        cf = np.concatenate([[0.0], np.cumsum(f)])
+        hw = int(round(0.5 * w / ds))
+        fl = max(1, int(round(0.3 * w / ds)))
+        r = int(reach / ds)
+        c = np.arange(max(mid - r, hw + fl), min(mid + r, n - hw - fl - 1) + 1)
+        if len(c) == 0:
             return None
-        return v[a:b] * (1.0 / self.LINES)
-
-    def match(self, v: np.ndarray, k0: int, k1: int, template: np.ndarray,
-              predicted_px: float, reach: float, least: float = 0.85
-              ) -> tuple[float, float] | None:
-        """(centre offset, correlation) of the profile part that looks most like
-        ``template``, within ``reach`` diameters of the prediction; None below ``least``.
-
-        Normalised cross-correlation over all colour channels: a change of brightness
-        along the tube does not matter, its pattern (edges, highlight, shading) does.
-        Where neither edge pair nor single edge is trusted, this keeps the walk on the
-        tube (the points it gives are marked as such).
-        """
-        m = len(template)
-        t = template - template.mean(axis=0)
-        tn = float(np.sqrt(np.einsum('ij,ij->', t, t)))
-        if tn < self.min_contrast * math.sqrt(t.size):
+        inner = (cf[c + hw + 1] - cf[c - hw]) * (1.0 / (2 * hw + 1))
+        outer = (cf[c - hw] - cf[c - hw - fl] + cf[c + hw + 1 + fl] - cf[c + hw + 1]) * \
+            (0.5 / fl)
+        score = (inner - outer) * (1.0 / cap)
+        j = int(np.argmax(score))
+        top = float(score[j])
+        if top < 0.5:
             return None
-        half_m = m // 2
-        centre = (predicted_px + self.half) / self.ds
-        r = int(reach * self.diameter_px / self.ds)
-        lo = max(int(round(centre)) - r - half_m, k0)
-        hi = min(int(round(centre)) + r + half_m + 1, k1)
-        if hi - lo < m:
-            return None
-        win = np.lib.stride_tricks.sliding_window_view(v[lo:hi] * (1.0 / self.LINES), m,
-                                                       axis=0)   # (k, C, m)
-        w = win - win.mean(axis=2, keepdims=True)
-        num = np.einsum('kcm,mc->k', w, t)
-        den = np.sqrt(np.einsum('kcm,kcm->k', w, w)) * tn
-        ncc = num / np.maximum(den, 1e-9)
-        j = int(np.argmax(ncc))
-        if ncc[j] < least:
-            return None
-        # sub-sample peak
-        frac = 0.0
-        if 0 < j < len(ncc) - 1:
-            a, b, c = ncc[j - 1], ncc[j], ncc[j + 1]
-            den2 = a - 2 * b + c
-            if den2 < 0:
-                frac = float(np.clip(0.5 * (a - c) / den2, -0.5, 0.5))
-        pos = lo + j + frac + half_m
-        return pos * self.ds - self.half, float(ncc[j])
+        # the middle of the plateau (a band narrower than the tube fits anywhere along it)
+        centre = float(np.mean(c[score >= top - 0.02])) * ds - half
+        a, b = int(c[j]) - hw, int(c[j]) + hw + 1
+        inside = (v[a:b].mean(axis=0)).tolist()
+        return ProfileHit(centre, w, top * cap, inside, list(look.left), list(look.right),
+                          BAND, 0.3 * top)

@@ -1,0 +1,196 @@
+"""The manipulator's centreline as a smooth curve of known length from the base point.
+
+The backbone does not stretch: from the base point, leaving it along the base's axis, it
+runs exactly ``manipulator_length_m`` to the tip, and it bends smoothly (a few degrees per
+millimetre at most). So instead of trusting the last points of a walk along the image, the
+tracker fits one curve of that length to everything it measured along the tube and takes
+its end as the tip: no image feature at the tip itself has to be right, and a stretch that
+was hidden or read badly is bridged by the curve's smoothness.
+
+The curve lives in the bending plane (metres). Its heading (the angle of its tangent) is
+piecewise linear in arc length between ``knots`` evenly spaced knots, so its curvature is
+constant between knots; the first knot is the base's own heading, fixed. Positions follow by
+integrating the tangent on a fine grid (0.2 mm). :meth:`Centreline.fit` is a damped
+Gauss-Newton least-squares fit of the knot headings to points seen on the tube (each
+point's distance from the curve, measured along the curve's normal at its foot point) with
+a small penalty on changes of curvature between knots, and robust weights (Tukey) so that a
+few points off the tube do not bend it. Nothing here imports rclpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class FitReport:
+    """How well the fitted curve follows the points it was fitted to."""
+
+    rms_m: float                  # RMS distance of the points kept (weight > 0)
+    worst_m: float                # largest distance of a point kept
+    kept: np.ndarray              # (k,) bool: points with a non-zero robust weight
+    s_m: np.ndarray               # (k,) arc length of each point's foot on the curve
+    residual_m: np.ndarray        # (k,) signed distance of each point (left of travel +)
+
+
+class Centreline:
+    """Planar curve of fixed length from a base point and base heading (plane metres)."""
+
+    GRID_M = 2e-4                 # integration step [m]
+
+    def __init__(self, base_xz: np.ndarray, heading_rad: float, length_m: float,
+                 knots: int = 19, beyond_m: float = 0.004) -> None:
+        self.base = np.asarray(base_xz, float).reshape(2)
+        self.heading0 = float(heading_rad)
+        self.length = float(length_m)
+        self.knots = int(knots)
+        self.spacing = self.length / self.knots
+        step = self.GRID_M
+        self.s = np.arange(0.0, self.length + beyond_m + 0.5 * step, step)
+        mid = self.s[:-1] + 0.5 * step
+        # hat functions of the knots 1..knots at the grid's midpoints (knot 0 is fixed);
+        # past the last knot the heading stays (the last disk is straight)
+        u = np.clip(mid / self.spacing, 0.0, float(self.knots))
+        j = np.minimum(np.floor(u).astype(int), self.knots - 1)
+        f = u - j
+        basis = np.zeros((len(mid), self.knots + 1))
+        rows = np.arange(len(mid))
+        basis[rows, j] = 1.0 - f
+        basis[rows, j + 1] += f
+        self._basis = basis[:, 1:]
+        # curvature changes between knots (second differences of the headings, knot 0 = 0)
+        diff = np.zeros((self.knots - 1, self.knots + 1))
+        for i in range(self.knots - 1):
+            diff[i, i:i + 3] = (1.0, -2.0, 1.0)
+        self._second = diff[:, 1:]
+        self.a = np.zeros(self.knots)           # heading of each knot minus heading0
+        self._update()
+
+    # --- geometry -----------------------------------------------------------------------
+    def _update(self) -> None:
+        step = self.GRID_M
+        heading = self.heading0 + self._basis @ self.a
+        d = np.column_stack([np.cos(heading), np.sin(heading)])
+        self.points = self.base + np.vstack([np.zeros((1, 2)), np.cumsum(d * step, axis=0)])
+        tan = np.vstack([d[:1], 0.5 * (d[:-1] + d[1:]), d[-1:]])
+        self.tangents = tan / np.linalg.norm(tan, axis=1, keepdims=True)
+        # d(point)/d(a_j): turning the heading at s' swings everything beyond it
+        nrm = np.column_stack([-np.sin(heading), np.cos(heading)]) * step
+        self._jac = np.concatenate([np.zeros((1, self.knots, 2)),
+                                    np.cumsum(self._basis[:, :, None] * nrm[:, None, :],
+                                              axis=0)])
+
+    def _index(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        i = np.clip(np.asarray(s, float) / self.GRID_M, 0.0, len(self.s) - 1.000001)
+        k = i.astype(int)
+        return k, (i - k)[..., None]
+
+    def at(self, s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Points (k, 2) and unit tangents (k, 2) at arc lengths ``s`` (clamped to the grid,
+        which runs ``beyond_m`` past the tip, straight on)."""
+        s = np.atleast_1d(np.asarray(s, float))
+        k, f = self._index(s)
+        p = self.points[k] * (1.0 - f) + self.points[k + 1] * f
+        t = self.tangents[k] * (1.0 - f) + self.tangents[k + 1] * f
+        return p, t / np.linalg.norm(t, axis=1, keepdims=True)
+
+    def normals(self, tangents: np.ndarray) -> np.ndarray:
+        """Left normals (turned +90 deg) of tangents (k, 2)."""
+        return np.column_stack([-tangents[:, 1], tangents[:, 0]])
+
+    @property
+    def tip(self) -> np.ndarray:
+        return self.at(self.length)[0][0]
+
+    @property
+    def tip_tangent(self) -> np.ndarray:
+        return self.at(self.length)[1][0]
+
+    def polyline(self, count: int, end_m: float | None = None) -> np.ndarray:
+        """``count`` points evenly spaced from the base to ``end_m`` (default the tip)."""
+        return self.at(np.linspace(0.0, self.length if end_m is None else end_m, count))[0]
+
+    def curvature(self) -> np.ndarray:
+        """Curvature of each stretch between knots [1/m]."""
+        full = np.concatenate([[0.0], self.a])
+        return np.diff(full) / self.spacing
+
+    # --- fitting ------------------------------------------------------------------------
+    def set_from_polyline(self, points: np.ndarray) -> None:
+        """Start from a polyline that begins at the base (headings along its own length)."""
+        p = np.asarray(points, float)
+        seg = np.diff(p, axis=0)
+        ok = np.linalg.norm(seg, axis=1) > 1e-9
+        seg = seg[ok]
+        if len(seg) == 0:
+            return
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+        ang = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+        # the same turn as the base heading, whatever multiple of 2 pi atan2 picked
+        ang += 2.0 * np.pi * np.round((self.heading0 - ang[0]) / (2.0 * np.pi))
+        knots_s = np.arange(1, self.knots + 1) * self.spacing
+        self.a = np.interp(knots_s, 0.5 * (s[:-1] + s[1:]), ang) - self.heading0
+        self._update()
+
+    def feet(self, points: np.ndarray, s_guess: np.ndarray, window_m: float = 0.0015
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Arc length of each point's nearest curve point near ``s_guess`` and its signed
+        distance along the curve's left normal there."""
+        pts = np.asarray(points, float)
+        half = int(np.ceil(window_m / self.GRID_M))
+        k0 = np.clip(np.round(np.asarray(s_guess) / self.GRID_M).astype(int), 0,
+                     len(self.s) - 1)
+        idx = np.clip(k0[:, None] + np.arange(-half, half + 1)[None, :], 0, len(self.s) - 1)
+        d2 = np.sum((self.points[idx] - pts[:, None, :]) ** 2, axis=2)
+        best = idx[np.arange(len(pts)), np.argmin(d2, axis=1)]
+        # refine on the segment around the best grid point
+        t = self.tangents[best]
+        along = np.einsum('kd,kd->k', pts - self.points[best], t)
+        s = np.clip(self.s[best] + along, 0.0, self.s[-1])
+        c, t = self.at(s)
+        return s, np.einsum('kd,kd->k', pts - c, self.normals(t))
+
+    def fit(self, points: np.ndarray, s_guess: np.ndarray, weights: np.ndarray | None = None,
+            smoothing: float = 1e-6, iterations: int = 4, floor_m: float = 2e-5
+            ) -> FitReport:
+        """Fit the knot headings to plane points (see the module docs).
+
+        ``s_guess`` is each point's approximate arc length (a walk's own), ``weights`` their
+        trust (0-1). ``smoothing`` weighs a change of heading slope between knots [m^2 per
+        rad^2]. Points further than 4.7 robust standard deviations (at least
+        ``floor_m``) from the curve get no weight.
+        """
+        pts = np.asarray(points, float)
+        w0 = np.ones(len(pts)) if weights is None else np.asarray(weights, float)
+        s = np.asarray(s_guess, float)
+        reg = smoothing * (self._second.T @ self._second)
+        robust = np.ones(len(pts))
+        for it in range(iterations):
+            s, r = self.feet(pts, s)
+            if it > 0:
+                used = w0 > 0
+                scale = max(1.4826 * float(np.median(np.abs(r[used]))) if used.any() else 0.0,
+                            floor_m)
+                u = r / (4.685 * scale)
+                robust = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
+            w = w0 * robust
+            k, f = self._index(s)
+            jac = self._jac[k] * (1.0 - f[:, :, None]) + self._jac[k + 1] * f[:, :, None]
+            _, t = self.at(s)
+            jn = np.einsum('kmd,kd->km', jac, self.normals(t))
+            lhs = jn.T @ (w[:, None] * jn) + reg + 1e-12 * np.eye(self.knots)
+            rhs = jn.T @ (w * r) - reg @ self.a
+            # OpenCV's own Cholesky: numpy's LAPACK may spread a 19x19 solve over threads
+            ok, step = cv2.solve(lhs, rhs.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
+            if not ok:
+                break
+            self.a = self.a + step.ravel()
+            self._update()
+        s, r = self.feet(pts, s)
+        kept = (w0 * robust) > 0
+        rk = r[kept]
+        return FitReport(float(np.sqrt(np.mean(rk ** 2))) if len(rk) else np.inf,
+                         float(np.max(np.abs(rk))) if len(rk) else np.inf, kept, s, r)
