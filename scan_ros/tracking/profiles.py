@@ -43,7 +43,6 @@ import cv2
 import numpy as np
 
 POLARITIES = ('auto', 'dark', 'bright')
-USE_BAND = bool(int(__import__('os').environ.get('BAND', '1')))
 NONE, SINGLE, ANCHORED, PAIR, BAND = -1, 0, 1, 2, 3   # how a profile placed the tube
 
 
@@ -103,7 +102,7 @@ class CrossProfiler:
     PEAKS = 8                      # strongest edge candidates considered per profile
     NARROW = 0.95                  # a pair narrower than this share of the width is shaded
     WIDTH_RANGE = (0.88, 1.12)     # pair widths considered, shares of the known width
-    STAIRCASE = 1.2                # less evidence for a pair whose inside lies between its outsides
+    STAIRCASE = 0.3                # weight of a pair whose inside lies between its outsides
     SPREAD = 0.15                  # prior on the centre's offset from the prediction [D]
 
     def __init__(self, diameter_px: float, min_contrast: float, polarity: str = 'auto'
@@ -125,7 +124,7 @@ class CrossProfiler:
         self._along = 0.3 * d
         self._line_gap = 2.0 * self._along / (self.LINES - 1)
         # box half-width of the step detector, in samples
-        self.h = h = int(max(1, round(float(__import__('os').environ.get('HK', '0.15')) * d / self.ds)))
+        self.h = h = int(max(1, round(0.15 * d / self.ds)))
         self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[:, None] / h
 
     @property
@@ -202,18 +201,16 @@ class CrossProfiler:
         return pos, sizes
 
     # --- the tube -----------------------------------------------------------------------
-    def candidates(self, v: np.ndarray, k0: int, k1: int, width_px: float, reach_px: float,
-                   look: TubeLook | None = None, most: int = 5) -> list[ProfileHit]:
-        """Where the tube may be in profile ``v`` (from :meth:`sample`) within ``reach_px``
-        of its centre, ``width_px`` wide: up to ``most`` placements, each with the weight
-        of its evidence (``score``: how clear its edges are, how well it matches the
-        width and the tube's look; nothing about its offset), best first (see the module
-        docs). ``look`` (the tube so far) is needed for single edges, bands and painted
-        stretches."""
+    def find(self, v: np.ndarray, k0: int, k1: int, width_px: float, reach_px: float,
+             look: TubeLook | None = None) -> ProfileHit | None:
+        """The tube in profile ``v`` (from :meth:`sample`) within ``reach_px`` of its
+        centre, ``width_px`` wide; None if nothing there is the tube (see the module docs).
+        ``look`` (the tube so far) is needed for single edges, bands and painted stretches.
+        """
         size = self.steps(v)
         pos, sizes = self.edges(size, k0, k1)
         if not pos and look is None:
-            return []
+            return None
         cs = np.cumsum(v, axis=0, dtype=np.float64).tolist()
         cs.insert(0, [0.0] * v.shape[1])
         inv, half = 1.0 / self.ds, self.half
@@ -229,44 +226,27 @@ class CrossProfiler:
             return [(y - x) * s for x, y in zip(cs[a], cs[b])]
 
         w = float(width_px)
-        out = self._pairs(box, pos, sizes, w, reach_px, look) if len(pos) > 1 else []
-        if look is not None:
-            out += self._singles(box, pos, w, reach_px, look)
-            if USE_BAND and not any(c.kind == PAIR for c in out):
-                band = self._band(v, k0, k1, w, reach_px, look)
-                if band is not None:
-                    out.append(band)
-        out.sort(key=lambda c: -c.score)
-        # one placement per place: the best of those within a tenth of the width
-        kept: list[ProfileHit] = []
-        for c in out:
-            if all(abs(c.offset_px - k.offset_px) > 0.1 * w for k in kept):
-                kept.append(c)
-                if len(kept) == most:
-                    break
-        return kept
-
-    def find(self, v: np.ndarray, k0: int, k1: int, width_px: float, reach_px: float,
-             look: TubeLook | None = None) -> ProfileHit | None:
-        """The single most likely placement near the profile's centre (see
-        :meth:`candidates`), or None."""
-        spread = self.SPREAD * self.diameter_px
-        best, best_score = None, -math.inf
-        for c in self.candidates(v, k0, k1, width_px, reach_px, look):
-            score = c.score - (c.offset_px / spread) ** 2
-            if score > best_score:
-                best, best_score = c, score
+        best = self._pairs(box, pos, sizes, w, reach_px, look) if len(pos) > 1 else None
+        if look is None:
+            return best
+        if best is None:
+            best = self._band(v, k0, k1, w, reach_px, look)
+        if best is None or best.kind != PAIR:
+            single = self._singles(box, pos, w, reach_px, look)
+            if single is not None and (best is None or single.score > best.score):
+                best = single
         return best
 
     def _pairs(self, box, pos: list, sizes: list, w: float, reach: float,
-               look: TubeLook | None) -> list[ProfileHit]:
-        """Pairs of edges a tube's width apart (see the module docs)."""
+               look: TubeLook | None) -> ProfileHit | None:
+        """The best pair of edges a tube's width apart (see the module docs)."""
         floor = self.min_contrast
         weak = self.WEAK_EDGE * floor
         lo_w, hi_w = self.WIDTH_RANGE[0] * w, self.WIDTH_RANGE[1] * w
+        spread = self.SPREAD * self.diameter_px
         m = 0.15 * w
         tube = max(look.contrast, 2.5 * floor) if look is not None else 0.0
-        out = []
+        best, best_score = None, 0.0
         count = len(pos)
         for i in range(count - 1):
             a = pos[i]
@@ -283,88 +263,81 @@ class CrossProfiler:
                     box(b + m, b + 2.5 * m)
                 if inside is None or left is None or right is None:
                     continue
-                # each edge's own contrast: the tube just inside it against what is just
-                # outside (the mean across a dark tube with a bright highlight may match
-                # the background)
-                in_l, in_r = box(a + 0.3 * m, a + 2.0 * m), box(b - 2.0 * m, b - 0.3 * m)
-                if in_l is None or in_r is None:
+                cl2, cr2 = _d2(inside, left), _d2(inside, right)
+                if min(cl2, cr2) < weak * weak or cl2 * cr2 < floor ** 4:
                     continue
-                cl2, cr2 = _d2(in_l, left), _d2(in_r, right)
-                # a dark tube on a dark cloth may differ from it only by the bright rims of
-                # its outline: the edges' own steps count too
-                se = sizes[i] * sizes[j]
-                if min(cl2, cr2) < weak * weak and min(sizes[i], sizes[j]) < weak or \
-                        max(cl2 * cr2, se * se) < floor ** 4:
+                # one side merging into the background (the pair clearly narrower than the
+                # tube): the centre from the stronger edge and the known width
+                narrow = wij < self.NARROW * w
+                if narrow:
+                    centre = a + 0.5 * w if cl2 * sizes[i] ** 2 >= cr2 * sizes[j] ** 2 \
+                        else b - 0.5 * w
+                else:
+                    centre = 0.5 * (a + b)
+                if abs(centre) > reach:
                     continue
-                contrast = max(math.sqrt(math.sqrt(cl2 * cr2)), math.sqrt(se))
-                # a pair narrower than the tube is read from one edge (below): its width
-                # only says that one side is shaded
-                dw = max(wij - w, 0.0) if wij < self.NARROW * w else wij - w
-                score = 1.0 + math.log(contrast / floor) - (dw / (0.06 * w)) ** 2
                 painted = False
                 if look is not None and _d2(inside, look.inside) > 0.25 * tube * tube:
                     # the tube with something on it: its edges at the known width, both
-                    # sides as they were; anything else of another colour is less likely
+                    # sides as they were
                     if abs(wij - w) <= 0.05 * w and \
                             _d2(left, look.left) <= 0.0625 * tube * tube and \
                             _d2(right, look.right) <= 0.0625 * tube * tube:
                         painted = True
                     else:
-                        score -= 1.2
+                        continue
                 gi, gl, gr = sum(inside), sum(left), sum(right)
+                score = math.sqrt(math.sqrt(math.sqrt(cl2 * cr2)))
                 # the inside lies between its outsides: a tube in front of an edge (a
                 # ruler's, a shadow's) looks like that, and so does a step between two
                 # backgrounds
                 if (gi - gl) * (gi - gr) < 0.0 and \
                         sum((x - y) * (x - z) for x, y, z in zip(inside, left, right)) < 0.0:
-                    score -= self.STAIRCASE
+                    score *= self.STAIRCASE
                 if self.polarity != 'auto' and (gi < 0.5 * (gl + gr)) != \
                         (self.polarity == 'dark'):
-                    score -= 1.2
-                if wij >= self.NARROW * w:
-                    centres = ((0.5 * (a + b), PAIR, 0.0),)
-                else:
-                    # one side merging into the background (the pair clearly narrower than
-                    # the tube): the centre is the known width from one edge, the stronger
-                    # one more likely
-                    strong_left = cl2 * sizes[i] ** 2 >= cr2 * sizes[j] ** 2
-                    centres = ((a + 0.5 * w, ANCHORED, -0.3 if strong_left else -0.6),
-                               (b - 0.5 * w, ANCHORED, -0.6 if strong_left else -0.3))
-                for centre, kind, weight in centres:
-                    if abs(centre) <= reach:
-                        out.append(ProfileHit(centre, wij, contrast, inside, left, right, kind,
-                                              score + weight, painted))
-        return out
+                    score *= 0.3
+                score *= math.exp(-((wij - w) / (0.06 * w)) ** 2 - (centre / spread) ** 2)
+                if score > best_score:
+                    best_score = score
+                    best = ProfileHit(centre, wij, math.sqrt(math.sqrt(cl2 * cr2)), inside,
+                                      left, right, ANCHORED if narrow else PAIR, score,
+                                      painted)
+        return best
 
     def _singles(self, box, pos: list, w: float, reach: float, look: TubeLook
-                 ) -> list[ProfileHit]:
-        """The tube beside one edge: the tube's colour on its inner side, something else
-        on its outer side; its centre the known width away."""
+                 ) -> ProfileHit | None:
+        """The tube beside one edge: the tube's colour on its inner side, what was beside
+        the tube on its outer side; its centre the known width away."""
         tube2 = max(look.contrast, 2.5 * self.min_contrast) ** 2
         least2 = (2.0 * self.min_contrast) ** 2
-        out = []
+        spread = self.SPREAD * self.diameter_px
+        best, best_score = None, 0.0
         for e in pos:
             for side in (-1.0, 1.0):          # -1: a left edge (the tube right of it)
                 centre = e - side * 0.5 * w
                 if abs(centre) > reach:
                     continue
                 if side < 0:
-                    inner, outer = box(e + 0.1 * w, e + 0.45 * w), box(e - 0.4 * w, e - 0.1 * w)
+                    inner, outer, beside = box(e + 0.1 * w, e + 0.45 * w), \
+                        box(e - 0.4 * w, e - 0.1 * w), look.left
                 else:
-                    inner, outer = box(e - 0.45 * w, e - 0.1 * w), box(e + 0.1 * w, e + 0.4 * w)
+                    inner, outer, beside = box(e - 0.45 * w, e - 0.1 * w), \
+                        box(e + 0.1 * w, e + 0.4 * w), look.right
                 if inner is None or outer is None:
                     continue
                 step2 = _d2(inner, outer)
-                # what lies beyond may have changed (the tube leaving a ruler behind it):
-                # it only has to differ from the tube
                 if step2 < least2 or _d2(inner, look.inside) > 0.09 * tube2 or \
-                        _d2(outer, look.inside) < 0.36 * step2:
+                        _d2(outer, beside) > 0.09 * tube2:
                     continue
-                score = 0.3 + math.log(math.sqrt(step2) / self.min_contrast)
-                left, right = (outer, look.right) if side < 0 else (look.left, outer)
-                out.append(ProfileHit(centre, w, math.sqrt(step2), inner, left, right, SINGLE,
-                                      score))
-        return out
+                score = 0.5 * math.sqrt(math.sqrt(math.sqrt(step2))) * \
+                    math.exp(-(centre / spread) ** 2)
+                if score > best_score:
+                    best_score = score
+                    left, right = (outer, look.right) if side < 0 else (look.left, outer)
+                    best = ProfileHit(centre, w, math.sqrt(step2), inner, left, right,
+                                      SINGLE, score)
+        return best
 
     def _band(self, v: np.ndarray, k0: int, k1: int, w: float, reach: float,
               look: TubeLook) -> ProfileHit | None:
@@ -401,4 +374,4 @@ class CrossProfiler:
         a, b = int(c[j]) - hw, int(c[j]) + hw + 1
         inside = (v[a:b].mean(axis=0)).tolist()
         return ProfileHit(centre, w, top * cap, inside, list(look.left), list(look.right),
-                          BAND, top - 0.5)
+                          BAND, 0.3 * top)
