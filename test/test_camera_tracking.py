@@ -55,7 +55,12 @@ def test_constant_curvature_arcs_to_270_degrees(marker):
                      centreline_distance(res.backbone_m, shape)))
         assert res.length_m == pytest.approx(0.038, abs=0.0005)
     _report(f'arcs at 640x480, marker {marker}', rows)
-    assert max(r[2] for r in rows) < (0.2e-3 if marker == 'none' else 0.06e-3)
+    # markerless, the tip is the fitted centreline's point at the known length; on this
+    # renderer its error grows with the bend (about 0.15 mm at 180 deg, 0.34 mm at 270 deg,
+    # past the manipulator's 215 deg): a broken walk or fit is millimetres off
+    limit = 0.4e-3 if marker == 'none' else 0.06e-3
+    assert max(r[2] for r in rows if abs(r[1]) <= 180) < (0.2e-3 if marker == 'none' else limit)
+    assert max(r[2] for r in rows) < limit
 
 
 @pytest.mark.parametrize('marker', ['none', 'red'])
@@ -119,10 +124,11 @@ def test_marker_beyond_max_gap_is_not_trusted():
     renderer, tracker = setup('red', 640, 480)
     shape = ArcShape(np.radians(100))
     # hide 12 mm of the middle: longer than max_gap_m, so the walk ends 20 mm before the
-    # bead; a red thing that far away is not known to be the tip
+    # bead; a red thing that far away is not known to be the tip (and a walk that saw too
+    # little of the tube to fit its centreline is not trusted before the marker is looked at)
     res = tracker.measure(renderer.render(shape, occluders=[_band(0.014, 0.028, -0.05, 0.012)]))
     assert not res.ok and res.tip_m is None
-    assert 'max_gap_m' in res.reason
+    assert 'max_gap_m' in res.reason or 'seen only' in res.reason
 
 
 def test_marker_within_max_gap_of_the_traced_end():

@@ -55,6 +55,41 @@ def _d2(a: list, b: list) -> float:
     return x * x
 
 
+
+def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n: int,
+               lines: int, half: float, along: float, ds: float, line_gap: float
+               ) -> tuple[np.ndarray, int, int]:
+    """A strip of ``lines`` parallel lines of ``n`` samples across direction (dx, dy),
+    centred on (cx, cy), ``2 half`` long and ``2 along`` wide [px]: the (n, C) sums of the
+    lines' colours and the index range [k0, k1) of samples whose lines all lie inside the
+    image (one warpAffine reads the whole strip)."""
+    # strip sample (k, l) -> image point
+    ox, oy = cx + half * dy - along * dx, cy - half * dx - along * dy
+    m = np.array([[-dy * ds, dx * line_gap, ox], [dx * ds, dy * line_gap, oy]], np.float64)
+    raw = cv2.warpAffine(image, m, (n, lines), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_REPLICATE)
+    v = np.add.reduce(raw, axis=0, dtype=np.float32)
+    if v.ndim == 1:
+        v = v[:, None]
+    h, w = image.shape[:2]
+    # the strip's corners (plain floats: cheaper than testing every sample)
+    ux, uy = -dy * 2 * half, dx * 2 * half
+    vx, vy = dx * 2 * along, dy * 2 * along
+    xs = (ox, ox + ux, ox + vx, ox + ux + vx)
+    ys = (oy, oy + uy, oy + vy, oy + uy + vy)
+    if min(xs) >= 0.0 and min(ys) >= 0.0 and max(xs) <= w - 1 and max(ys) <= h - 1:
+        return v, 0, n
+    k = np.arange(n)
+    ok = np.ones(n, bool)
+    for line in (0.0, 2 * along):
+        x = ox + line * dx - k * ds * dy
+        y = oy + line * dy + k * ds * dx
+        ok &= (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    idx = np.flatnonzero(ok)
+    if len(idx) == 0:
+        return v, 0, 0
+    return v, int(idx[0]), int(idx[-1]) + 1
+
 @dataclass
 class TubeLook:
     """Running colours of the tube (inside) and of what lies left and right of it."""
@@ -72,9 +107,10 @@ class TubeLook:
         """Move the running colours towards a profile's (not the inside if it is painted)."""
         keep = 1.0 - rate
         if not hit.painted:
-            self.inside = [keep * a + rate * b for a, b in zip(self.inside, hit.inside)]
-        self.left = [keep * a + rate * b for a, b in zip(self.left, hit.left)]
-        self.right = [keep * a + rate * b for a, b in zip(self.right, hit.right)]
+            self.inside = [keep * a + rate * b
+                           for a, b in zip(self.inside, hit.inside, strict=True)]
+        self.left = [keep * a + rate * b for a, b in zip(self.left, hit.left, strict=True)]
+        self.right = [keep * a + rate * b for a, b in zip(self.right, hit.right, strict=True)]
         self.contrast = math.sqrt(max(_d2(self.inside, self.left),
                                       _d2(self.inside, self.right)))
 
@@ -137,34 +173,9 @@ class CrossProfiler:
                ) -> tuple[np.ndarray, int, int]:
         """Profile across direction (dx, dy) at (cx, cy): (n, C) mean colours of the lines
         and the index range [k0, k1) of samples whose lines all lie inside the image."""
-        half, a, ds, da = self.half, self._along, self.ds, self._line_gap
-        # strip sample (k, l) -> image point; one warpAffine reads the whole strip
-        ox, oy = cx + half * dy - a * dx, cy - half * dx - a * dy
-        m = np.array([[-dy * ds, dx * da, ox], [dx * ds, dy * da, oy]], np.float64)
-        raw = cv2.warpAffine(image, m, (self.n, self.LINES),
-                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                             borderMode=cv2.BORDER_REPLICATE)
-        v = np.add.reduce(raw, axis=0, dtype=np.float32) * (1.0 / self.LINES)
-        if v.ndim == 1:
-            v = v[:, None]
-        h, w = image.shape[:2]
-        # the strip's corners (plain floats: cheaper than testing every sample)
-        ux, uy = -dy * 2 * half, dx * 2 * half
-        vx, vy = dx * 2 * a, dy * 2 * a
-        xs = (ox, ox + ux, ox + vx, ox + ux + vx)
-        ys = (oy, oy + uy, oy + vy, oy + uy + vy)
-        if min(xs) >= 0.0 and min(ys) >= 0.0 and max(xs) <= w - 1 and max(ys) <= h - 1:
-            return v, 0, self.n
-        k = np.arange(self.n)
-        ok = np.ones(self.n, bool)
-        for line in (0.0, 2 * a):
-            x = ox + line * dx - k * ds * dy
-            y = oy + line * dy + k * ds * dx
-            ok &= (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
-        idx = np.flatnonzero(ok)
-        if len(idx) == 0:
-            return v, 0, 0
-        return v, int(idx[0]), int(idx[-1]) + 1
+        v, k0, k1 = read_strip(image, cx, cy, dx, dy, self.n, self.LINES, self.half,
+                               self._along, self.ds, self._line_gap)
+        return v * (1.0 / self.LINES), k0, k1
 
     # --- edges --------------------------------------------------------------------------
     def steps(self, v: np.ndarray) -> np.ndarray:
@@ -223,7 +234,7 @@ class CrossProfiler:
             if b - a < 1:
                 return None
             s = 1.0 / (b - a)
-            return [(y - x) * s for x, y in zip(cs[a], cs[b])]
+            return [(y - x) * s for x, y in zip(cs[a], cs[b], strict=True)]
 
         w = float(width_px)
         best = self._pairs(box, pos, sizes, w, reach_px, look) if len(pos) > 1 else None
@@ -292,7 +303,8 @@ class CrossProfiler:
                 # ruler's, a shadow's) looks like that, and so does a step between two
                 # backgrounds
                 if (gi - gl) * (gi - gr) < 0.0 and \
-                        sum((x - y) * (x - z) for x, y, z in zip(inside, left, right)) < 0.0:
+                        sum((x - y) * (x - z)
+                            for x, y, z in zip(inside, left, right, strict=True)) < 0.0:
                     score *= self.STAIRCASE
                 if self.polarity != 'auto' and (gi < 0.5 * (gl + gr)) != \
                         (self.polarity == 'dark'):

@@ -87,15 +87,11 @@ class Tracer:
         p = self.p
         prof = self.profiler
         h, w = image.shape[:2]
-        poly = p.exclusion_px
-        base_x, base_y = float(start_px[0]), float(start_px[1])
-        # the base region can only matter this close to the base point
-        poly_reach = 0.0 if poly is None else float(
-            np.max(np.hypot(poly[..., 0] - base_x, poly[..., 1] - base_y)))
+        base = BaseRegion(p.exclusion_px, start_px)
         step_px, dpx = p.step_px, p.diameter_px
         max_turn = p.max_curvature_px * step_px
         width_at = p.width_px
-        px, py = base_x, base_y
+        px, py = float(start_px[0]), float(start_px[1])
         norm = math.hypot(float(direction[0]), float(direction[1]))
         dx, dy = float(direction[0]) / norm, float(direction[1]) / norm
         pts, measured, kinds = [(px, py)], [True], [PAIR]
@@ -110,16 +106,13 @@ class Tracer:
             if length > p.max_length_px:
                 stop = 'too long'
                 break
-            ct, st = math.cos(turn), math.sin(turn)
-            ex, ey = ct * dx - st * dy, st * dx + ct * dy
-            cx, cy = px + step_px * ex, py + step_px * ey
+            ex, ey, cx, cy = ahead(px, py, dx, dy, turn, step_px)
             if not (margin <= cx <= w - 1 - margin and margin <= cy <= h - 1 - margin):
                 # coasting past the end near the border is a normal end of the walk
                 stop = 'left image' if gap == 0 else 'gap'
                 break
             hit = None
-            if poly is None or math.hypot(cx - base_x, cy - base_y) > poly_reach or \
-                    cv2.pointPolygonTest(poly, (cx, cy), False) < 0:
+            if not base.blocks(cx, cy):
                 v, k0, k1 = prof.sample(image, cx, cy, ex, ey)
                 wpx = width_at(cx, cy, ex, ey) if width_at is not None else dpx
                 reach = (self.REACH + self.REACH_GAP * gap / dpx) * dpx
@@ -175,6 +168,29 @@ class Tracer:
         return Trace(np.array(pts[:last_good + 1]), np.array(measured[:last_good + 1]),
                      np.array(kinds[:last_good + 1]), stop=stop, widths_px=widths,
                      expected_px=expected, contrasts=contrasts, look=look, painted=painted)
+
+
+class BaseRegion:
+    """The base block's region (a pixel polygon) the walk must not enter; tested only near
+    the base point, where it can matter (a polygon test per step costs)."""
+
+    def __init__(self, polygon: np.ndarray | None, start_px: np.ndarray) -> None:
+        self.poly = polygon
+        self.x, self.y = float(start_px[0]), float(start_px[1])
+        self.reach = 0.0 if polygon is None else float(
+            np.max(np.hypot(polygon[..., 0] - self.x, polygon[..., 1] - self.y)))
+
+    def blocks(self, x: float, y: float) -> bool:
+        return self.poly is not None and math.hypot(x - self.x, y - self.y) <= self.reach \
+            and cv2.pointPolygonTest(self.poly, (x, y), False) >= 0
+
+
+def ahead(px: float, py: float, dx: float, dy: float, turn: float, step: float
+          ) -> tuple[float, float, float, float]:
+    """The walk's prediction one ``step`` on, turning by ``turn``: (direction, centre)."""
+    ct, st = math.cos(turn), math.sin(turn)
+    ex, ey = ct * dx - st * dy, st * dx + ct * dy
+    return ex, ey, px + step * ex, py + step * ey
 
 
 def _local_arc(points: list, dx: float, dy: float) -> tuple[float, float, float, float,

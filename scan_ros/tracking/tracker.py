@@ -2,8 +2,11 @@
 
 :class:`BackboneTracker` walks along the tube from the base point (:mod:`.tracer`), fits
 one smooth curve of the manipulator's known length to what the walk saw
-(:mod:`.centreline`) and takes the curve's end as the tip. It checks every result before it
-is reported:
+(:mod:`.centreline`) and takes the curve's end as the tip, moved across onto the tube's
+axis where two cross profiles just before the tip agree on where it is. If the result of
+that walk fails a check below, a second walk that keeps the width the tube is seen to have
+(:mod:`.seen_width_walk`) is fitted and checked the same way, and taken if it passes. It
+checks every result before it is reported:
 
 * the walk must have seen the tube to within ``max_end_gap_m`` of the tip, with at most
   ``max_gap_m`` hidden on the way, and the fitted curve must follow what it saw (no point
@@ -13,8 +16,9 @@ is reported:
   wrong curve, a tube stopping short has its tip hidden or cut;
 * with a marker, the marker must lie on the fitted axis (within the tube's radius), whole,
   at most ``max_gap_m`` beyond the last point the walk saw, and where the length puts it
-  (``marker_offset_m`` from the tip, within ``end_tolerance_m``); the tip is the marker's
-  centre moved by ``-marker_offset_m`` along the fitted curve;
+  (``marker_offset_m`` from the tip, within ``end_tolerance_m`` or 3 % of the length,
+  whichever is more); the tip is the marker's centre moved by ``-marker_offset_m`` along
+  the fitted curve's tangent at the marker;
 * the tip may move at most ``max_tip_jump_m + max_tip_speed_m_s * dt`` between frames,
   and a new track (at start, after a loss or after a rejected jump) is reported only once
   ``confirm_frames`` consecutive frames agree.
@@ -41,6 +45,7 @@ from scan_ros.tracking.centreline import Centreline
 from scan_ros.tracking.endface import check_end
 from scan_ros.tracking.marker import MARKER_COLORS, MarkerFinder
 from scan_ros.tracking.profiles import ANCHORED, BAND, PAIR, POLARITIES, SINGLE
+from scan_ros.tracking.seen_width_walk import SeenWidthTracer
 from scan_ros.tracking.tracer import Trace, TraceParams, Tracer
 
 TRACKING, ACQUIRING, LOST = 'tracking', 'acquiring', 'lost'
@@ -194,7 +199,9 @@ class BackboneTracker:
     FIT_LIMIT = 0.12          # points kept by the fit lie within this share of D of it
     FIT_TRIM = 0.4            # walk points this share of D before the tip are not fitted
     SEEN_LEAST = 0.6          # the walk must have seen this share of the length
-    MAX_CURVATURE_M = float(__import__('os').environ.get('KMAX', '150'))     # sharpest bend the walk follows [rad/m] (215 deg over 38 mm is 100)
+    MAX_CURVATURE_M = 150.0   # sharpest bend the walk follows [rad/m] (215 deg/38 mm: 100)
+    MARKER_ALONG = 0.03       # the marker within this share of the length of where it must be
+    RECENTRE_AGREE = 0.1      # the two profiles at the tip agree within this share of D
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
                  ) -> None:
@@ -220,13 +227,16 @@ class BackboneTracker:
         reach = length + cfg.end_tolerance_m + 0.5 * cfg.manipulator_diameter_m
         if cfg.marker_color != 'none':
             reach = max(reach, length + cfg.marker_offset_m + 0.5 * cfg.marker_diameter_m)
-        self.tracer = Tracer(TraceParams(
+        params = TraceParams(
             step_px=cfg.step_m * ppm, diameter_px=diameter * ppm,
             max_gap_px=cfg.max_gap_m * ppm, max_length_px=(reach + cfg.step_m) * ppm,
             end_zone_px=(length - cfg.max_end_gap_m) * ppm,
             min_contrast=cfg.min_contrast, polarity=cfg.foreground, exclusion_px=excl,
             max_curvature_px=self.MAX_CURVATURE_M / ppm,
-            width_px=lambda x, y, dx, dy: self.scale.width_px(diameter, x, y, dx, dy)))
+            width_px=lambda x, y, dx, dy: self.scale.width_px(diameter, x, y, dx, dy))
+        # the walks in the order they are tried (see measure)
+        self.tracer = Tracer(params)
+        self.walks = (self.tracer, SeenWidthTracer(params))
         self.marker = None
         if cfg.marker_color != 'none':
             self.marker = MarkerFinder(cfg.marker_color, cfg.marker_diameter_m * ppm,
@@ -262,13 +272,28 @@ class BackboneTracker:
         return res
 
     def measure(self, image: np.ndarray) -> TrackResult:
-        """One frame on its own (no temporal checks)."""
+        """One frame on its own (no temporal checks).
+
+        The walk with the calibrated width goes first; if what it saw does not pass every
+        check, the walk that keeps the tube's seen width is tried, and its result is taken
+        if it passes them all (the same fit and checks judge both). A frame neither gives a
+        checked tip for is lost with the first walk's reason.
+        """
         problem = self._check_frame(image)
         if problem:
             return self._lost(problem)
+        first = None
+        for walk in self.walks:
+            res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px))
+            if res.ok:
+                return res
+            first = first or res
+        return first
+
+    def _from_trace(self, image: np.ndarray, trace: Trace) -> TrackResult:
+        """The tip and backbone from one walk's points, checked (see the module docs)."""
         cfg = self.cfg
         length, diameter = cfg.manipulator_length_m, cfg.manipulator_diameter_m
-        trace = self.tracer.trace(image, self.base_px, self.direction_px)
         if trace.stop == 'left image':
             return self._lost('manipulator runs over the image border', trace)
         if len(trace.points_px) < 3 or not trace.measured[1:].any():
@@ -292,11 +317,13 @@ class BackboneTracker:
         # how far before the tip the walk stopped seeing the tube
         s_last, _ = curve.feet(pts[seen], s_walk[seen])
         end_gap = max(0.0, length - float(np.max(s_last)))
-        if cfg.max_end_gap_m > 0:
-            factors['end_seen'] = 1.0 - end_gap / cfg.max_end_gap_m
         if self.marker is not None:
+            # the marker is the evidence at the tip: how far before it the walk stopped
+            # is checked against max_gap_m there
             return self._with_marker(image, trace, curve, float(np.max(s_last)), bridged,
                                      factors)
+        if cfg.max_end_gap_m > 0:
+            factors['end_seen'] = 1.0 - end_gap / cfg.max_end_gap_m
         if end_gap > cfg.max_end_gap_m:
             return self._lost(f'the tube is not seen in the last {1000 * end_gap:.1f} mm '
                               'before the tip', trace, factors)
@@ -308,9 +335,39 @@ class BackboneTracker:
             factors['end_position'] = 1.0 - abs(end.end_m - length) / cfg.end_tolerance_m
         if end.problem:
             return self._lost(end.problem, trace, factors)
-        res = self._result(curve, length, bridged, trace, False, factors)
+        res = self._result(curve, length, bridged, trace, False, factors,
+                           self._lateral_at_tip(image, curve))
         res.extra['end_offset_m'] = end.end_m - length
         return res
+
+    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline) -> float:
+        """How far the tube's axis lies beside the fitted curve at the tip [m, along the
+        curve's left normal], from two cross profiles 0.6 and 1.2 diameters before it.
+
+        The curve is fitted to the whole walk, and where the walk ran a little off the axis
+        over a stretch (a white tube over a white ruler, a curl) it carries that sideways
+        into the tip. The profiles there must each find a pair of edges at the tube's
+        calibrated width and agree with each other; else the curve is kept (0).
+        """
+        d = self.cfg.manipulator_diameter_m
+        prof = self.tracer.profiler
+        offsets = []
+        for back in (0.6, 1.2):
+            s = curve.length - back * d
+            p, t = curve.at(np.array([s, s + 1e-4]))
+            px = self.cal.plane_to_pixels(p)
+            e = (px[1] - px[0]) / np.linalg.norm(px[1] - px[0])
+            v, k0, k1 = prof.sample(image, px[0, 0], px[0, 1], e[0], e[1])
+            wpx = self.scale.width_px(d, px[0, 0], px[0, 1], e[0], e[1])
+            hit = prof.find(v, k0, k1, wpx, 0.3 * wpx)
+            if hit is None or hit.kind not in (PAIR, ANCHORED):
+                return 0.0
+            centre = px[0] + hit.offset_px * np.array([-e[1], e[0]])
+            q = self.cal.pixels_to_plane(centre[None])[0]
+            offsets.append(float((q - p[0]) @ curve.normals(t[:1])[0]))
+        if abs(offsets[0] - offsets[1]) > self.RECENTRE_AGREE * d:
+            return 0.0
+        return 0.5 * (offsets[0] + offsets[1])
 
     # --- the curve ----------------------------------------------------------------------
     def _fit(self, pts: np.ndarray, s_walk: np.ndarray, seen: np.ndarray, trace: Trace,
@@ -324,8 +381,16 @@ class BackboneTracker:
         if np.count_nonzero(use) < 4:
             return curve, 'too little of the tube seen to fit its centreline'
         curve.set_from_polyline(np.vstack([self.base_xz, pts[1:][s_walk[1:] <= length]]))
-        weights = np.array([KIND_WEIGHT.get(int(k), 0.0) for k in trace.kinds[use]])
-        fit = curve.fit(pts[use], s_walk[use], weights)
+        weight = np.array([KIND_WEIGHT.get(int(k), 0.0) for k in trace.kinds])
+        fit = curve.fit(pts[use], s_walk[use], weight[use])
+        # the walk's own arc length runs ahead of the tube's where it zig-zagged (a stretch
+        # placed a little off the axis and back): which points lie before the tip is
+        # decided again along the fitted curve, and the curve fitted again to those
+        s_curve, _ = curve.feet(pts, s_walk, window_m=0.003)
+        again = seen & (s_curve <= length - self.FIT_TRIM * diameter)
+        if np.count_nonzero(again) >= 4 and not np.array_equal(again, use):
+            use = again
+            fit = curve.fit(pts[use], s_curve[use], weight[use])
         limit = self.FIT_LIMIT * diameter
         factors['fit'] = 1.0 - fit.worst_m / limit
         kept = np.count_nonzero(fit.kept) / max(np.count_nonzero(use), 1)
@@ -391,25 +456,38 @@ class BackboneTracker:
             return self._lost(f'marker is {1000 * abs(lateral):.2f} mm beside the backbone',
                               trace, factors)
         s_tip = s_m - cfg.marker_offset_m
-        factors['marker_position'] = 1.0 - abs(s_tip - length) / cfg.end_tolerance_m
-        if abs(s_tip - length) > cfg.end_tolerance_m:
+        # the tip is taken from the marker, so its place along the curve only has to say
+        # that this is the marker at the tip (the curve's length is off by a few tenths of
+        # a millimetre where the walk cut a bend)
+        tolerance = max(cfg.end_tolerance_m, self.MARKER_ALONG * length)
+        factors['marker_position'] = 1.0 - abs(s_tip - length) / tolerance
+        if abs(s_tip - length) > tolerance:
             return self._lost(f'marker places the tip at {1000 * s_tip:.2f} mm, expected '
-                              f'{1000 * length:.2f} +- {1000 * cfg.end_tolerance_m:.2f} mm',
+                              f'{1000 * length:.2f} +- {1000 * tolerance:.2f} mm',
                               trace, factors)
-        res = self._result(curve, s_tip, bridged, trace, True, factors)
+        # the tip: the marker's centre moved by -marker_offset_m along the curve's tangent
+        # at the marker (not the curve's own point there, which a walk off the axis moves)
+        tangent = curve.at(s_m)[1][0]
+        res = self._result(curve, s_tip, bridged, trace, True, factors,
+                           tip_xz=bead - cfg.marker_offset_m * tangent)
         res.extra['marker_area_ratio'] = hit.area_ratio
         res.extra['marker_gap_m'] = gap
         res.extra['end_offset_m'] = s_tip - length
         return res
 
     def _result(self, curve: Centreline, s_tip: float, bridged: float, trace: Trace,
-                marker: bool, factors: dict) -> TrackResult:
+                marker: bool, factors: dict, lateral_m: float = 0.0,
+                tip_xz: np.ndarray | None = None) -> TrackResult:
+        """The checked result; the tip is ``tip_xz`` if given, else the curve's point at
+        ``s_tip`` moved ``lateral_m`` along its left normal."""
         confidence = float(max(0.0, min(factors.values()))) if factors else 1.0
         if confidence < self.cfg.min_confidence:
             weakest = min(factors, key=factors.get)
             return self._lost(f'confidence {confidence:.2f} below min_confidence '
                               f'{self.cfg.min_confidence:.2f} ({weakest})', trace, factors)
-        tip_xz = curve.at(s_tip)[0][0]
+        if tip_xz is None:
+            p, t = curve.at(s_tip)
+            tip_xz = p[0] + lateral_m * curve.normals(t)[0]
         tip = np.array([tip_xz[0], 0.0, tip_xz[1]])
         backbone = None
         if bridged <= self.cfg.max_gap_m:
