@@ -26,7 +26,7 @@
     poll_hz: 20.0
     response_timeout_s: 0.1
     template_frames: 10      # frames in a row before a frame layout is trusted
-    max_rate_n_s: 200.0      # servo speed x spool radius x cable stiffness, with margin
+    max_rate_n_s: 50.0       # servo speed limit x spool radius x cable stiffness, with margin
     confirm: jumps           # changes: only for a display that sends each value twice
     frame_timeout_s: 1.0
     reconnect_min_s: 0.5
@@ -113,4 +113,10 @@ bringup:
     loaded_tension_n: 0.2
     require_tension: true
     torque_on_start: false
+    # what the servos enforce by themselves (docs/interfaces.md "servo_node"): their own
+    # speed limit, and on protocol 2.0 the bus watchdog that stops them when this PC goes
+    # silent (killed process, USB cable pulled); protocol 1.0 has no watchdog
+    speed_limit_rad_s: 1.5
+    bus_watchdog_s: 0.1
+    late_cycle_factor: 2.0
 # --- end of servo_node ---

@@ -9,8 +9,9 @@ The parameter file's ``bringup`` section says which rig: ``rig: sim`` builds one
 :class:`SimulatedRig` (the file's ``sim`` section) that the simulated servo bus, load cells
 and camera all share, plus the node that applies ``sim/tip_wrench`` to it; ``rig: hardware``
 lets every node open its real device from its own section. Every node reads its section of
-the same file. Ctrl-C (or SIGTERM) aborts a run in progress (setpoints 0, cables released,
-torque off, recording closed), then each node's own shutdown path runs.
+the same file. Ctrl-C, SIGTERM, SIGHUP (terminal closed) or any other signal that would end
+the process (:mod:`scan_ros.stop_signals`) aborts a run in progress (setpoints 0, cables
+released, torque off, recording closed), then each node's own shutdown path runs.
 
 ``--processes`` starts the graph of :mod:`scan_ros.graph` (the launch files' table) as
 separate OS processes instead (default file config/virtual_bench.yaml, ``rig:
@@ -21,9 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from typing import Any
 from scan_ros import names
 from scan_ros.config import ConfigError, config_path, load_section, setting
 from scan_ros.graph import NODE_NAMES as NODES
+from scan_ros.stop_signals import StopSignals, say
 
 RIGS = ('sim', 'virtual_bench', 'hardware')
 
@@ -91,7 +91,7 @@ class Bringup:
         self._own_context = context is None
         self.context = context or Context()
         self._overrides = overrides or {}
-        self._thread: threading.Thread | None = None
+        self._thread: Any = None     # runner.SpinThread after start()
         self._shut = False
         if self._own_context:
             args = ['--ros-args', '--params-file', str(self.params_file), *(ros_args or [])]
@@ -174,19 +174,19 @@ class Bringup:
     # -- running ------------------------------------------------------------------------------
     def start(self) -> None:
         """Spin the executor in a background thread (for callers that keep the main one)."""
-        self._thread = threading.Thread(target=self._spin, name='bringup', daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
+        from scan_ros.nodes.runner import SpinThread
+        self._thread = SpinThread(self.executor, name='bringup').start()
 
     def spin(self) -> None:
-        """Spin in this thread until Ctrl-C / SIGTERM or the context shuts down."""
-        self._spin()
+        """Spin in this thread until a stop signal (KeyboardInterrupt) or the context shuts
+        down; returns to Python often, so a signal's handler runs at once."""
+        from rclpy.executors import ExternalShutdownException
+
+        from scan_ros.nodes.runner import spin
+        try:
+            spin(self.executor)
+        except ExternalShutdownException:
+            pass
 
     def shutdown(self) -> None:
         """Abort a run, stop spinning, run every node's own safe shutdown (idempotent)."""
@@ -201,10 +201,13 @@ class Bringup:
                 exp.shutdown(None)          # the background executor serves its calls
             else:
                 exp.shutdown(executor)
-        if executor is not None:
-            stop_executor(executor)
         if self._thread is not None:
-            self._thread.join(timeout=5.0)
+            self._thread.stop()
+        if executor is not None:
+            from scan_ros.nodes.runner import stop_executor
+            for exc in stop_executor(executor):
+                print(f'bringup: a callback failed while stopping: {type(exc).__name__}: '
+                      f'{exc}', file=sys.stderr)
         # servo first: torque off straight on the bus, whatever ROS is doing
         for name in ('servo_node', 'tension_node', 'camera_node', 'model_node',
                      'experiment_node', 'sim_rig_node'):
@@ -225,29 +228,9 @@ class Bringup:
             rclpy.try_shutdown(context=self.context)
 
 
-def stop_executor(executor: Any, timeout_s: float = 2.0) -> None:
-    """Stop an executor that may be spinning in another thread, without losing callbacks.
-
-    rclpy up to 7.1.x ``Executor.shutdown`` destroys its guard condition without waiting for
-    the callbacks in flight (its wait is skipped), which then fail with InvalidHandle and
-    print "exception was never retrieved" at exit. So: take the nodes off (nothing new is
-    dispatched), wait for the running callbacks, then shut down.
-    """
-    for node in list(executor.get_nodes()):
-        executor.remove_node(node)
-    tracker = getattr(executor, '_work_tracker', None)
-    if tracker is not None:
-        tracker.wait(timeout_s)
-    executor.shutdown(timeout_sec=timeout_s)
-
-
 def _no_signal_handlers():
     from rclpy.signals import SignalHandlerOptions
     return SignalHandlerOptions.NO
-
-
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -270,33 +253,40 @@ def main(argv: list[str] | None = None) -> int:
         from scan_ros.nodes import process_bringup
         namespace = args.namespace.strip('/') or names.DEFAULT_NAMESPACE
         return process_bringup.run(args.params_file, namespace, args.autostart, ros_args)
-    from rclpy.exceptions import NameValidationException, ParameterException
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started ignored
-    signal.signal(signal.SIGTERM, _interrupt)
     overrides = {'experiment_node': {'autostart': True}} if args.autostart else None
+    with StopSignals() as signals:
+        return _run(args, ros_args, overrides, signals)
+
+
+def _run(args: argparse.Namespace, ros_args: list[str], overrides: dict | None,
+         signals: StopSignals) -> int:
+    from rclpy.exceptions import NameValidationException, ParameterException
+
+    from scan_ros.nodes.runner import report_signal
     bringup = None
     code = 0
     try:
-        bringup = Bringup(args.params_file, args.namespace, ros_args, overrides)
-        print(f'bringup: {bringup.config.rig} rig, namespace /{bringup.namespace}, '
-              f'nodes: {", ".join(bringup.nodes)}', flush=True)
+        with signals.deferred():        # the nodes (servo bus thread) must exist to stop them
+            bringup = Bringup(args.params_file, args.namespace, ros_args, overrides)
+        say(f'bringup: {bringup.config.rig} rig, namespace /{bringup.namespace}, '
+            f'nodes: {", ".join(bringup.nodes)}', sys.stdout)
         bringup.spin()
     except KeyboardInterrupt:
-        pass
+        report_signal('bringup', signals)
     except ConfigError as exc:
-        print(f'bringup: {exc}', file=sys.stderr)
+        say(f'bringup: {exc}')
         code = 2
     except (ParameterException, NameValidationException) as exc:
-        print(f'bringup: {str(exc).splitlines()[0]}', file=sys.stderr)
+        say(f'bringup: {str(exc).splitlines()[0]}')
         code = 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback; safe shutdown below
-        print(f'bringup: {type(exc).__name__}: {exc}', file=sys.stderr)
+        say(f'bringup: {type(exc).__name__}: {exc}')
         code = 1
     finally:
         if bringup is not None:
             started = time.monotonic()
             bringup.shutdown()
-            print(f'bringup: shut down in {time.monotonic() - started:.1f} s', flush=True)
+            say(f'bringup: shut down in {time.monotonic() - started:.1f} s', sys.stdout)
     return code
 
 

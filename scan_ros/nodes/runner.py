@@ -4,19 +4,35 @@ A node may define ``shutdown()`` or ``close()`` (stop threads, put the hardware 
 state: it must talk to its device directly, since the ROS context may already be gone) and
 ``exit_message()`` (a fault to report on exit). Errors print one line and set the exit code:
 2 for a bad parameter, 1 for a crash; never a traceback.
+
+Every signal that would end the process (Ctrl-C, SIGTERM, SIGHUP when the terminal closes,
+SIGQUIT, SIGUSR1/2, ...: :mod:`scan_ros.stop_signals`) takes the same path as Ctrl-C, with
+rclpy's own signal handlers off: spinning stops, the node shuts down safely, exit code 0.
 """
 
 from __future__ import annotations
 
-import sys
+import threading
+import time
 from collections.abc import Callable
 
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (
+    Executor,
+    ExternalShutdownException,
+    ShutdownException,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from scan_ros.config import ConfigError
+from scan_ros.stop_signals import StopSignals, say
+
+# The spinning thread returns to Python at least this often, so a signal's handler runs
+# within this time even when no callback is due [s].
+SIGNAL_POLL_S = 0.1
 
 YAML_BOOL_HINT = ("type 'BOOL', expecting type 'STRING'",
                   " (YAML reads N, y, off... as booleans: quote the value, e.g. unit: 'N')")
@@ -30,23 +46,111 @@ def one_line(exc: BaseException) -> str:
     return text
 
 
+def spin(executor: Executor) -> None:
+    """Spin until the context or the executor shuts down, like ``executor.spin()`` but
+    returning to Python every SIGNAL_POLL_S so a signal's handler (KeyboardInterrupt) runs
+    at once. Raises what the callbacks raise."""
+    try:
+        while executor.context.ok():
+            executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+    except ShutdownException:
+        pass
+
+
+class SpinThread:
+    """Spins an executor in a background thread until :meth:`stop` (unlike
+    ``executor.spin``, it stops without shutting the executor down, so
+    :func:`stop_executor` can then wait for the callbacks it handed out)."""
+
+    def __init__(self, executor: Executor, name: str = 'spin') -> None:
+        self.executor = executor
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> SpinThread:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set() and self.executor.context.ok():
+                self.executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+        except (ShutdownException, ExternalShutdownException):
+            pass
+
+    def is_alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Let the current spin_once return and the thread end (no new callbacks start)."""
+        self._stop.set()
+        self.executor.wake()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+
+
+def stop_executor(executor: Executor, timeout_s: float = 2.0) -> list[BaseException]:
+    """Shut down an executor that no thread spins any more, without breaking the callbacks
+    it has handed out; returns the exceptions those callbacks raised.
+
+    rclpy up to 7.1.x ``Executor.shutdown`` destroys the executor's guard condition at once
+    (its wait for running callbacks is skipped), and a MultiThreadedExecutor's callbacks that
+    are still queued for its thread pool are not counted as running at all. A callback that
+    starts after that fails on the destroyed guard condition (InvalidHandle), which prints
+    "The following exception was never retrieved: cannot use Destroyable ..." when it is
+    garbage-collected. So: take the nodes off, wait until every callback handed out has
+    finished, collect what they raised, then shut down. Whoever spun it must have stopped
+    (:meth:`SpinThread.stop`, or :func:`spin` returned).
+    """
+    for node in list(executor.get_nodes()):
+        executor.remove_node(node)
+    deadline = time.monotonic() + timeout_s
+    handed_out = list(getattr(executor, '_futures', ()))   # MultiThreadedExecutor's queue
+    while not all(task.done() for task in handed_out) and time.monotonic() < deadline:
+        time.sleep(0.005)
+    tracker = getattr(executor, '_work_tracker', None)
+    if tracker is not None:
+        tracker.wait(max(0.0, deadline - time.monotonic()))
+    failed = [exc for task in handed_out if task.done()
+              and (exc := task.exception()) is not None]
+    executor.shutdown(timeout_sec=max(0.0, deadline - time.monotonic()))
+    return failed
+
+
+def report_signal(program: str, signals: StopSignals) -> None:
+    """One line for a stop by a signal other than Ctrl-C / SIGTERM (they need none)."""
+    name = signals.received_name
+    if name and name not in ('SIGINT', 'SIGTERM'):
+        say(f'{program}: {name}: shutting down safely')
+
+
 def run_node(program: str, factory: Callable[..., Node], args: list[str] | None = None,
              context=None) -> int:
     """Build the node with ``factory(context=...)``, spin it, clean up on every exit path."""
-    rclpy.init(args=args, context=context)
+    try:
+        with StopSignals() as signals:
+            return _run(program, factory, args, context, signals)
+    except KeyboardInterrupt:     # a stop held back while the process started: nothing ran
+        return 0
+
+
+def _run(program: str, factory: Callable[..., Node], args: list[str] | None, context,
+         signals: StopSignals) -> int:
     node, code = None, 0
     try:
-        node = factory(context=context) if context is not None else factory()
+        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+        with signals.deferred():
+            node = factory(context=context) if context is not None else factory()
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        executor.spin()
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        report_signal(program, signals)
     except (ConfigError, ParameterException) as exc:
-        print(f'{program}: error: {one_line(exc)}', file=sys.stderr)
+        say(f'{program}: error: {one_line(exc)}')
         code = 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback; cleanup below
-        print(f'{program}: error: {type(exc).__name__}: {one_line(exc)}', file=sys.stderr)
+        say(f'{program}: error: {type(exc).__name__}: {one_line(exc)}')
         code = 1
     finally:
         if node is not None:
@@ -55,7 +159,7 @@ def run_node(program: str, factory: Callable[..., Node], args: list[str] | None 
                 shutdown()
             message = getattr(node, 'exit_message', lambda: None)()
             if message:
-                print(f'{program}: {message}', file=sys.stderr)
+                say(f'{program}: {message}')
                 code = code or 1
             node.destroy_node()
         rclpy.try_shutdown(context=context)
