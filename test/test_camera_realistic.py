@@ -73,8 +73,8 @@ def _run(cases, mode: str) -> tuple[list[float], list[str]]:
 
 
 @pytest.mark.parametrize('mode, least_tracked, mean_mm, max_mm', [
-    ('markerless', 6, 0.2, 0.5),
-    ('marker', 3, 0.3, 0.5),
+    ('markerless', 9, 0.15, 0.45),      # today 10 of 12, mean 0.083 mm, max 0.335 mm
+    ('marker', 4, 0.3, 0.4),            # today 5 of 6, mean 0.214 mm, max 0.278 mm
 ])
 def test_tune_setups_tracked_accurately_and_never_wrong(mode, least_tracked, mean_mm, max_mm):
     errors, lost = _run(_cases('tune', TUNE_SETUPS, 3), mode)

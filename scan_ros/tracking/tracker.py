@@ -65,8 +65,9 @@ class TrackerConfig:
     base_z_m: float = setting(0.005, 'z of the base point: the top of the 5 mm robot base [m]',
                               low=-0.5, high=0.5)
     end_tolerance_m: float = setting(
-        0.0005, 'the tube end (or the marker) must be seen this close to where the '
-        'manipulator\'s length puts it [m]', low=0.0001, high=0.01)
+        0.0005, 'the tube end must be seen this close to where the manipulator\'s length '
+        'puts it (a marker: this or 3 % of the length, whichever is more) [m]',
+        low=0.0001, high=0.01)
     max_end_gap_m: float = setting(
         0.0025, 'longest stretch before the tip the walk may leave unseen (a painted marker, '
         'glare at the end) [m]', low=0.0, high=0.02)
