@@ -432,6 +432,7 @@ class PixelScale:
         self.grid = np.stack([du[:, 0], dv[:, 0], du[:, 1], dv[:, 1]], axis=1).reshape(
             len(ys), len(xs), 4)
         self.rows, self.cols = len(ys), len(xs)
+        self._cells = self.grid.tolist()    # read per profile: plain floats are cheaper
 
     def jacobian(self, x: float, y: float) -> tuple[float, float, float, float]:
         """d(plane)/d(pixel) at (x, y): (dx/du, dx/dv, dz/du, dz/dv) [m/px]."""
@@ -439,10 +440,10 @@ class PixelScale:
         gy = min(max(y / self.step, 0.0), self.rows - 1.000001)
         i, j = int(gy), int(gx)
         fy, fx = gy - i, gx - j
-        g = self.grid
-        a = g[i, j] * (1 - fx) + g[i, j + 1] * fx
-        b = g[i + 1, j] * (1 - fx) + g[i + 1, j + 1] * fx
-        m = (a * (1 - fy) + b * fy).tolist()
+        ex, ey = 1 - fx, 1 - fy
+        r0, r1 = self._cells[i], self._cells[i + 1]
+        m = [(p * ex + q * fx) * ey + (u * ex + w * fx) * fy
+             for p, q, u, w in zip(r0[j], r0[j + 1], r1[j], r1[j + 1], strict=True)]
         return m[0], m[1], m[2], m[3]
 
     def width_px(self, length_m: float, x: float, y: float, tx: float, ty: float) -> float:

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from scan_ros.tracking.stats import median
+
 
 @dataclass
 class FitReport:
@@ -48,24 +50,7 @@ class Centreline:
         self.length = float(length_m)
         self.knots = int(knots)
         self.spacing = self.length / self.knots
-        step = self.GRID_M
-        self.s = np.arange(0.0, self.length + beyond_m + 0.5 * step, step)
-        mid = self.s[:-1] + 0.5 * step
-        # hat functions of the knots 1..knots at the grid's midpoints (knot 0 is fixed);
-        # past the last knot the heading stays (the last disk is straight)
-        u = np.clip(mid / self.spacing, 0.0, float(self.knots))
-        j = np.minimum(np.floor(u).astype(int), self.knots - 1)
-        f = u - j
-        basis = np.zeros((len(mid), self.knots + 1))
-        rows = np.arange(len(mid))
-        basis[rows, j] = 1.0 - f
-        basis[rows, j + 1] += f
-        self._basis = basis[:, 1:]
-        # curvature changes between knots (second differences of the headings, knot 0 = 0)
-        diff = np.zeros((self.knots - 1, self.knots + 1))
-        for i in range(self.knots - 1):
-            diff[i, i:i + 3] = (1.0, -2.0, 1.0)
-        self._second = diff[:, 1:]
+        self.s, self._basis, self._second = _grid(self.length, self.knots, float(beyond_m))
         self.a = np.zeros(self.knots)           # heading of each knot minus heading0
         self._update()
 
@@ -77,11 +62,21 @@ class Centreline:
         self.points = self.base + np.vstack([np.zeros((1, 2)), np.cumsum(d * step, axis=0)])
         tan = np.vstack([d[:1], 0.5 * (d[:-1] + d[1:]), d[-1:]])
         self.tangents = tan / np.linalg.norm(tan, axis=1, keepdims=True)
-        # d(point)/d(a_j): turning the heading at s' swings everything beyond it
-        nrm = np.column_stack([-np.sin(heading), np.cos(heading)]) * step
-        self._jac = np.concatenate([np.zeros((1, self.knots, 2)),
-                                    np.cumsum(self._basis[:, :, None] * nrm[:, None, :],
-                                              axis=0)])
+        self._table = np.hstack([self.points, self.tangents])   # both, interpolated at once
+        self._heading = heading
+        self._jac_cache = None          # computed when a fit step needs it
+
+    @property
+    def _jac(self) -> np.ndarray:
+        """d(point)/d(a_j) on the grid (grid, knots, 2): turning the heading at s' swings
+        everything beyond it."""
+        if self._jac_cache is None:
+            heading = self._heading
+            nrm = np.column_stack([-np.sin(heading), np.cos(heading)]) * self.GRID_M
+            self._jac_cache = np.concatenate([
+                np.zeros((1, self.knots, 2)),
+                np.cumsum(self._basis[:, :, None] * nrm[:, None, :], axis=0)])
+        return self._jac_cache
 
     def _index(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         i = np.clip(np.asarray(s, float) / self.GRID_M, 0.0, len(self.s) - 1.000001)
@@ -93,13 +88,13 @@ class Centreline:
         which runs ``beyond_m`` past the tip, straight on)."""
         s = np.atleast_1d(np.asarray(s, float))
         k, f = self._index(s)
-        p = self.points[k] * (1.0 - f) + self.points[k + 1] * f
-        t = self.tangents[k] * (1.0 - f) + self.tangents[k + 1] * f
-        return p, t / np.linalg.norm(t, axis=1, keepdims=True)
+        q = self._table[k] * (1.0 - f) + self._table[k + 1] * f
+        t = q[:, 2:]
+        return q[:, :2], t / np.sqrt(np.einsum('kd,kd->k', t, t))[:, None]
 
     def normals(self, tangents: np.ndarray) -> np.ndarray:
         """Left normals (turned +90 deg) of tangents (k, 2)."""
-        return np.column_stack([-tangents[:, 1], tangents[:, 0]])
+        return tangents[:, ::-1] * _LEFT
 
     @property
     def tip(self) -> np.ndarray:
@@ -172,7 +167,7 @@ class Centreline:
             s, r = self.feet(pts, s)
             if it > 0:
                 used = w0 > 0
-                scale = max(1.4826 * float(np.median(np.abs(r[used]))) if used.any() else 0.0,
+                scale = max(1.4826 * median(np.abs(r[used])) if used.any() else 0.0,
                             floor_m)
                 u = r / (4.685 * scale)
                 robust = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
@@ -194,3 +189,41 @@ class Centreline:
         rk = r[kept]
         return FitReport(float(np.sqrt(np.mean(rk ** 2))) if len(rk) else np.inf,
                          float(np.max(np.abs(rk))) if len(rk) else np.inf, kept, s, r)
+
+
+_LEFT = np.array([-1.0, 1.0])
+_GRIDS: dict = {}
+
+
+def _grid(length: float, knots: int, beyond: float
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The integration grid, the knots' hat functions on it and the second-difference
+    matrix of a curve's shape (the same for every frame: kept, read-only)."""
+    key = (length, knots, beyond)
+    got = _GRIDS.get(key)
+    if got is not None:
+        return got
+    step = Centreline.GRID_M
+    s = np.arange(0.0, length + beyond + 0.5 * step, step)
+    mid = s[:-1] + 0.5 * step
+    spacing = length / knots
+    # hat functions of the knots 1..knots at the grid's midpoints (knot 0 is fixed);
+    # past the last knot the heading stays (the last disk is straight)
+    u = np.clip(mid / spacing, 0.0, float(knots))
+    j = np.minimum(np.floor(u).astype(int), knots - 1)
+    f = u - j
+    basis = np.zeros((len(mid), knots + 1))
+    rows = np.arange(len(mid))
+    basis[rows, j] = 1.0 - f
+    basis[rows, j + 1] += f
+    # curvature changes between knots (second differences of the headings, knot 0 = 0)
+    diff = np.zeros((knots - 1, knots + 1))
+    for i in range(knots - 1):
+        diff[i, i:i + 3] = (1.0, -2.0, 1.0)
+    out = (s, basis[:, 1:], diff[:, 1:])
+    for a in out:
+        a.flags.writeable = False
+    if len(_GRIDS) > 16:
+        _GRIDS.clear()
+    _GRIDS[key] = out
+    return out

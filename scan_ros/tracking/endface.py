@@ -21,6 +21,7 @@ import numpy as np
 
 from scan_ros.tracking.calibration import PlaneCalibration
 from scan_ros.tracking.centreline import Centreline
+from scan_ros.tracking.stats import median, percentile
 
 INNER = (-0.3, 0.0, 0.3)       # axial lines on the tube [diameters from the axis]
 OUTER = 0.75                   # ... and beside it
@@ -71,7 +72,7 @@ def check_end(image: np.ndarray, cal: PlaneCalibration, curve: Centreline, diame
     ends, levels = [], []
     for row in v[1:-1]:
         diff = np.minimum(np.linalg.norm(row - left, axis=1), np.linalg.norm(row - right, axis=1))
-        level = float(np.percentile(diff[:max(head, 3)], 60))
+        level = percentile(diff[:max(head, 3)], 60)
         if level < floor:
             return EndCheck(None, level / np.sqrt(channels),
                             'the tube is not seen up to its tip')
@@ -82,7 +83,7 @@ def check_end(image: np.ndarray, cal: PlaneCalibration, curve: Centreline, diame
             return EndCheck(None, level / np.sqrt(channels), j)
         ends.append(j)
         levels.append(level / np.sqrt(channels))
-    end_idx = float(np.median(ends))
+    end_idx = median(ends)
     end_m = float(s[0] + end_idx * ds)
     res = EndCheck(end_m, float(min(levels)))
     off = end_m - length

@@ -68,9 +68,7 @@ def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n:
     m = np.array([[-dy * ds, dx * line_gap, ox], [dx * ds, dy * line_gap, oy]], np.float64)
     raw = cv2.warpAffine(image, m, (n, lines), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                          borderMode=cv2.BORDER_REPLICATE)
-    v = np.add.reduce(raw, axis=0, dtype=np.float32)
-    if v.ndim == 1:
-        v = v[:, None]
+    v = cv2.reduce(raw.reshape(lines, -1), 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).reshape(n, -1)
     h, w = image.shape[:2]
     # the strip's corners (plain floats: cheaper than testing every sample)
     ux, uy = -dy * 2 * half, dx * 2 * half
@@ -193,16 +191,17 @@ class CrossProfiler:
         lo, hi = max(k0 + h, 1), min(k1 - h - 1, self.n - 1)
         if hi - lo < 2:
             return [], []
-        d = size[lo - 1:hi + 1]
-        mid = d[1:-1]
-        peak = (mid >= d[:-2]) & (mid > d[2:]) & (mid >= self.WEAK_EDGE * self.min_contrast)
-        found = lo + np.flatnonzero(peak)
-        if len(found) > self.PEAKS:
-            found = np.sort(found[np.argsort(size[found])[-self.PEAKS:]])
+        # samples over the floor first (few), then the local maxima among them
         sq = size.tolist()
+        found = [k for k in (lo + np.flatnonzero(size[lo:hi] >= self.WEAK_EDGE *
+                                                  self.min_contrast)).tolist()
+                 if sq[k - 1] <= sq[k] > sq[k + 1]]
+        if len(found) > self.PEAKS:
+            found = np.asarray(found)
+            found = np.sort(found[np.argsort(size[found])[-self.PEAKS:]]).tolist()
         pos, sizes = [], []
         ds, half = self.ds, self.half
-        for k in found.tolist():
+        for k in found:
             a, b, c = sq[k - 1], sq[k], sq[k + 1]
             den = a - 2.0 * b + c
             frac = 0.5 * (a - c) / den if den < 0 else 0.0
@@ -222,8 +221,9 @@ class CrossProfiler:
         pos, sizes = self.edges(size, k0, k1)
         if not pos and look is None:
             return None
-        cs = np.cumsum(v, axis=0, dtype=np.float64).tolist()
-        cs.insert(0, [0.0] * v.shape[1])
+        ch = v.shape[1]
+        # cumulative sums (one flat list: cheaper to make than a list of rows)
+        cs = [0.0] * ch + v.astype(np.float64).cumsum(axis=0).ravel().tolist()
         inv, half = 1.0 / self.ds, self.half
 
         def box(a_px: float, b_px: float) -> list | None:
@@ -234,7 +234,8 @@ class CrossProfiler:
             if b - a < 1:
                 return None
             s = 1.0 / (b - a)
-            return [(y - x) * s for x, y in zip(cs[a], cs[b], strict=True)]
+            a, b = a * ch, b * ch
+            return [(y - x) * s for x, y in zip(cs[a:a + ch], cs[b:b + ch], strict=True)]
 
         w = float(width_px)
         best = self._pairs(box, pos, sizes, w, reach_px, look) if len(pos) > 1 else None

@@ -46,6 +46,7 @@ from scan_ros.tracking.endface import check_end
 from scan_ros.tracking.marker import MARKER_COLORS, MarkerFinder
 from scan_ros.tracking.profiles import ANCHORED, BAND, PAIR, POLARITIES, SINGLE
 from scan_ros.tracking.seen_width_walk import SeenWidthTracer
+from scan_ros.tracking.stats import median, percentile
 from scan_ros.tracking.tracer import Trace, TraceParams, Tracer
 
 TRACKING, ACQUIRING, LOST = 'tracking', 'acquiring', 'lost'
@@ -418,11 +419,10 @@ class BackboneTracker:
         """Confidence factors of the walk itself (each 0-1)."""
         out = {}
         if trace.contrasts:
-            out['edge_contrast'] = self._contrast_factor(float(np.percentile(trace.contrasts,
-                                                                             20)))
+            out['edge_contrast'] = self._contrast_factor(percentile(trace.contrasts, 20))
         if len(trace.widths_px) >= 3:
             w = np.asarray(trace.widths_px) / np.asarray(trace.expected_px)
-            spread = float(np.std(w) / max(np.median(w), 1e-9))
+            spread = float(np.std(w) / max(median(w), 1e-9))
             out['width_steadiness'] = float(np.clip(1.0 - spread / 0.08, 0.0, 1.0))
         gap = self.cfg.max_gap_m
         out['seen'] = 1.0 if bridged <= 0 else float(np.clip(1.0 - bridged / max(
