@@ -191,17 +191,16 @@ class CrossProfiler:
         lo, hi = max(k0 + h, 1), min(k1 - h - 1, self.n - 1)
         if hi - lo < 2:
             return [], []
-        # samples over the floor first (few), then the local maxima among them
-        sq = size.tolist()
-        found = [k for k in (lo + np.flatnonzero(size[lo:hi] >= self.WEAK_EDGE *
-                                                  self.min_contrast)).tolist()
-                 if sq[k - 1] <= sq[k] > sq[k + 1]]
+        d = size[lo - 1:hi + 1]
+        mid = d[1:-1]
+        peak = (mid >= d[:-2]) & (mid > d[2:]) & (mid >= self.WEAK_EDGE * self.min_contrast)
+        found = lo + np.flatnonzero(peak)
         if len(found) > self.PEAKS:
-            found = np.asarray(found)
-            found = np.sort(found[np.argsort(size[found])[-self.PEAKS:]]).tolist()
+            found = np.sort(found[np.argsort(size[found])[-self.PEAKS:]])
+        sq = size.tolist()
         pos, sizes = [], []
         ds, half = self.ds, self.half
-        for k in found:
+        for k in found.tolist():
             a, b, c = sq[k - 1], sq[k], sq[k + 1]
             den = a - 2.0 * b + c
             frac = 0.5 * (a - c) / den if den < 0 else 0.0
