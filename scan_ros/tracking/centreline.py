@@ -86,11 +86,15 @@ class Centreline:
     def at(self, s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Points (k, 2) and unit tangents (k, 2) at arc lengths ``s`` (clamped to the grid,
         which runs ``beyond_m`` past the tip, straight on)."""
-        s = np.atleast_1d(np.asarray(s, float))
+        p, t, _, _ = self._at(np.atleast_1d(np.asarray(s, float)))
+        return p, t
+
+    def _at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`at` and the grid index and fraction of each ``s``."""
         k, f = self._index(s)
         q = self._table[k] * (1.0 - f) + self._table[k + 1] * f
         t = q[:, 2:]
-        return q[:, :2], t / np.sqrt(np.einsum('kd,kd->k', t, t))[:, None]
+        return q[:, :2], t / np.sqrt(np.einsum('kd,kd->k', t, t))[:, None], k, f
 
     def normals(self, tangents: np.ndarray) -> np.ndarray:
         """Left normals (turned +90 deg) of tangents (k, 2)."""
@@ -134,19 +138,25 @@ class Centreline:
              ) -> tuple[np.ndarray, np.ndarray]:
         """Arc length of each point's nearest curve point near ``s_guess`` and its signed
         distance along the curve's left normal there."""
-        pts = np.asarray(points, float)
+        s, r, _, _, _ = self._feet(np.asarray(points, float), s_guess, window_m)
+        return s, r
+
+    def _feet(self, pts: np.ndarray, s_guess: np.ndarray, window_m: float = 0.0015
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`feet`, and the grid index, fraction and left normal at each foot."""
         half = int(np.ceil(window_m / self.GRID_M))
-        k0 = np.clip(np.round(np.asarray(s_guess) / self.GRID_M).astype(int), 0,
-                     len(self.s) - 1)
-        idx = np.clip(k0[:, None] + np.arange(-half, half + 1)[None, :], 0, len(self.s) - 1)
+        last = len(self.s) - 1
+        k0 = np.clip(np.round(np.asarray(s_guess) / self.GRID_M).astype(int), 0, last)
+        idx = np.clip(k0[:, None] + np.arange(-half, half + 1)[None, :], 0, last)
         d2 = np.sum((self.points[idx] - pts[:, None, :]) ** 2, axis=2)
         best = idx[np.arange(len(pts)), np.argmin(d2, axis=1)]
         # refine on the segment around the best grid point
         t = self.tangents[best]
         along = np.einsum('kd,kd->k', pts - self.points[best], t)
         s = np.clip(self.s[best] + along, 0.0, self.s[-1])
-        c, t = self.at(s)
-        return s, np.einsum('kd,kd->k', pts - c, self.normals(t))
+        c, t, k, f = self._at(s)
+        n = self.normals(t)
+        return s, np.einsum('kd,kd->k', pts - c, n), k, f, n
 
     def fit(self, points: np.ndarray, s_guess: np.ndarray, weights: np.ndarray | None = None,
             smoothing: float = 1e-6, iterations: int = 4, floor_m: float = 2e-5
@@ -162,21 +172,20 @@ class Centreline:
         w0 = np.ones(len(pts)) if weights is None else np.asarray(weights, float)
         s = np.asarray(s_guess, float)
         reg = smoothing * (self._second.T @ self._second)
+        tiny = 1e-12 * np.eye(self.knots)
         robust = np.ones(len(pts))
+        used = w0 > 0
         for it in range(iterations):
-            s, r = self.feet(pts, s)
+            s, r, k, f, n = self._feet(pts, s)
             if it > 0:
-                used = w0 > 0
                 scale = max(1.4826 * median(np.abs(r[used])) if used.any() else 0.0,
                             floor_m)
                 u = r / (4.685 * scale)
                 robust = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
             w = w0 * robust
-            k, f = self._index(s)
             jac = self._jac[k] * (1.0 - f[:, :, None]) + self._jac[k + 1] * f[:, :, None]
-            _, t = self.at(s)
-            jn = np.einsum('kmd,kd->km', jac, self.normals(t))
-            lhs = jn.T @ (w[:, None] * jn) + reg + 1e-12 * np.eye(self.knots)
+            jn = np.einsum('kmd,kd->km', jac, n)
+            lhs = jn.T @ (w[:, None] * jn) + reg + tiny
             rhs = jn.T @ (w * r) - reg @ self.a
             # OpenCV's own Cholesky: numpy's LAPACK may spread a 19x19 solve over threads
             ok, step = cv2.solve(lhs, rhs.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
