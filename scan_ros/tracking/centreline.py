@@ -42,6 +42,9 @@ class Centreline:
     """Planar curve of fixed length from a base point and base heading (plane metres)."""
 
     GRID_M = 2e-4                 # integration step [m]
+    # a fit step that turns no knot by more than this has converged (the tip moves well
+    # under a micrometre per further step)
+    CONVERGED_RAD = 1e-6
 
     def __init__(self, base_xz: np.ndarray, heading_rad: float, length_m: float,
                  knots: int = 19, beyond_m: float = 0.004) -> None:
@@ -193,6 +196,8 @@ class Centreline:
                 break
             self.a = self.a + step.ravel()
             self._update()
+            if float(np.max(np.abs(step))) < self.CONVERGED_RAD:
+                break
         s, r = self.feet(pts, s)
         kept = (w0 * robust) > 0
         rk = r[kept]

@@ -43,7 +43,8 @@ def check_end(image: np.ndarray, cal: PlaneCalibration, curve: Centreline, diame
     say whether it is within ``tolerance_m`` of the tip (see the module docs)."""
     length = curve.length
     # the sampling step along the axis: about half a pixel there
-    probe = cal.plane_to_pixels(np.array([curve.tip, curve.tip + 1e-3 * curve.tip_tangent]))
+    tip, tip_tangent = curve.at(length)
+    probe = cal.plane_to_pixels(np.array([tip[0], tip[0] + 1e-3 * tip_tangent[0]]))
     px_per_m = max(float(np.linalg.norm(probe[1] - probe[0])) * 1e3, 1.0)
     ds = spacing_px / px_per_m
     s = np.arange(length - before_m, length + after_m + 0.5 * ds, ds)

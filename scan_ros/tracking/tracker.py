@@ -353,20 +353,22 @@ class BackboneTracker:
         """
         d = self.cfg.manipulator_diameter_m
         prof = self.tracer.profiler
-        offsets = []
-        for back in (0.6, 1.2):
-            s = curve.length - back * d
-            p, t = curve.at(np.array([s, s + 1e-4]))
-            px = self.cal.plane_to_pixels(p)
-            e = (px[1] - px[0]) / np.linalg.norm(px[1] - px[0])
-            v, k0, k1 = prof.sample(image, px[0, 0], px[0, 1], e[0], e[1])
-            wpx = self.scale.width_px(d, px[0, 0], px[0, 1], e[0], e[1])
+        # both profiles' centres and a point just beyond each (their direction), at once
+        s = curve.length - np.array([0.6, 1.2]) * d
+        p, t = curve.at(np.column_stack([s, s + 1e-4]).ravel())
+        px = self.cal.plane_to_pixels(p)
+        centres = []
+        for a, b in ((px[0], px[1]), (px[2], px[3])):
+            e = (b - a) / np.linalg.norm(b - a)
+            v, k0, k1 = prof.sample(image, a[0], a[1], e[0], e[1])
+            wpx = self.scale.width_px(d, a[0], a[1], e[0], e[1])
             hit = prof.find(v, k0, k1, wpx, 0.3 * wpx)
             if hit is None or hit.kind not in (PAIR, ANCHORED):
                 return 0.0
-            centre = px[0] + hit.offset_px * np.array([-e[1], e[0]])
-            q = self.cal.pixels_to_plane(centre[None])[0]
-            offsets.append(float((q - p[0]) @ curve.normals(t[:1])[0]))
+            centres.append(a + hit.offset_px * np.array([-e[1], e[0]]))
+        q = self.cal.pixels_to_plane(np.array(centres))
+        normal = curve.normals(t[::2])
+        offsets = [float((q[i] - p[2 * i]) @ normal[i]) for i in range(2)]
         if abs(offsets[0] - offsets[1]) > self.RECENTRE_AGREE * d:
             return 0.0
         return 0.5 * (offsets[0] + offsets[1])
