@@ -192,9 +192,9 @@ class CrossProfiler:
         if hi - lo < 2:
             return [], []
         d = size[lo - 1:hi + 1]
-        mid = d[1:-1]
-        peak = (mid >= d[:-2]) & (mid > d[2:]) & (mid >= self.WEAK_EDGE * self.min_contrast)
-        found = lo + np.flatnonzero(peak)
+        rise = d[1:] >= d[:-1]          # rise[i]: d[i + 1] at least d[i] (sizes are finite)
+        peak = rise[:-1] & ~rise[1:] & (d[1:-1] >= self.WEAK_EDGE * self.min_contrast)
+        found = lo + np.nonzero(peak)[0]
         if len(found) > self.PEAKS:
             found = np.sort(found[np.argsort(size[found])[-self.PEAKS:]])
         sq = size.tolist()

@@ -212,19 +212,19 @@ def _local_arc(points: list, dx: float, dy: float) -> tuple[float, float, float,
         sxy += u * v
         sx2y += u2 * v
     # normal equations of v = a + b u + c u^2 (Cramer)
-    m = ((n, sx, sx2), (sx, sx2, sx3), (sx2, sx3, sx4))
-    det = _det3(m)
+    # (the 3x3 determinants written out: this runs once per profile)
+    det = n * (sx2 * sx4 - sx3 * sx3) - sx * (sx * sx4 - sx3 * sx2) + \
+        sx2 * (sx * sx3 - sx2 * sx2)
     if abs(det) < 1e-9:
         return None
-    a = _det3(((sy, sx, sx2), (sxy, sx2, sx3), (sx2y, sx3, sx4))) / det
-    b = _det3(((n, sy, sx2), (sx, sxy, sx3), (sx2, sx2y, sx4))) / det
-    c = _det3(((n, sx, sy), (sx, sx2, sxy), (sx2, sx3, sx2y))) / det
+    a = (sy * (sx2 * sx4 - sx3 * sx3) - sx * (sxy * sx4 - sx3 * sx2y)
+         + sx2 * (sxy * sx3 - sx2 * sx2y)) / det
+    b = (n * (sxy * sx4 - sx3 * sx2y) - sy * (sx * sx4 - sx3 * sx2)
+         + sx2 * (sx * sx2y - sxy * sx2)) / det
+    c = (n * (sx2 * sx2y - sxy * sx3) - sx * (sx * sx2y - sxy * sx2)
+         + sy * (sx * sx3 - sx2 * sx2)) / det
     norm = math.hypot(1.0, b)
     tx, ty = (dx - b * dy) / norm, (dy + b * dx) / norm
     kappa = 2.0 * c / norm ** 3
     return x0 - a * dy, y0 + a * dx, tx, ty, kappa
 
-
-def _det3(m: tuple) -> float:
-    (a, b, c), (d, e, f), (g, h, i) = m
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
