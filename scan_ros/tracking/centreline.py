@@ -61,11 +61,21 @@ class Centreline:
     def _update(self) -> None:
         step = self.GRID_M
         heading = self.heading0 + self._basis @ self.a
-        d = np.column_stack([np.cos(heading), np.sin(heading)])
-        self.points = self.base + np.vstack([np.zeros((1, 2)), np.cumsum(d * step, axis=0)])
-        tan = np.vstack([d[:1], 0.5 * (d[:-1] + d[1:]), d[-1:]])
-        self.tangents = tan / np.linalg.norm(tan, axis=1, keepdims=True)
-        self._table = np.hstack([self.points, self.tangents])   # both, interpolated at once
+        d = np.empty((len(heading), 2))
+        np.cos(heading, out=d[:, 0])
+        np.sin(heading, out=d[:, 1])
+        # points and unit tangents side by side (interpolated together by at())
+        table = np.empty((len(heading) + 1, 4))
+        points, tan = table[:, :2], table[:, 2:]
+        points[0] = 0.0
+        np.cumsum(d * step, axis=0, out=points[1:])
+        points += self.base
+        tan[0] = d[0]
+        np.add(d[:-1], d[1:], out=tan[1:-1])
+        tan[1:-1] *= 0.5
+        tan[-1] = d[-1]
+        tan /= np.sqrt(np.einsum('kd,kd->k', tan, tan))[:, None]
+        self._table, self.points, self.tangents = table, points, tan
         self._heading = heading
         self._jac_cache = None          # computed when a fit step needs it
 
@@ -75,10 +85,15 @@ class Centreline:
         everything beyond it."""
         if self._jac_cache is None:
             heading = self._heading
-            nrm = np.column_stack([-np.sin(heading), np.cos(heading)]) * self.GRID_M
-            self._jac_cache = np.concatenate([
-                np.zeros((1, self.knots, 2)),
-                np.cumsum(self._basis[:, :, None] * nrm[:, None, :], axis=0)])
+            nrm = np.empty((len(heading), 2))
+            np.sin(heading, out=nrm[:, 0])
+            np.negative(nrm[:, 0], out=nrm[:, 0])
+            np.cos(heading, out=nrm[:, 1])
+            nrm *= self.GRID_M
+            jac = np.empty((len(heading) + 1, self.knots, 2))
+            jac[0] = 0.0
+            np.cumsum(self._basis[:, :, None] * nrm[:, None, :], axis=0, out=jac[1:])
+            self._jac_cache = jac
         return self._jac_cache
 
     def _index(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -151,7 +166,8 @@ class Centreline:
         last = len(self.s) - 1
         k0 = np.clip(np.round(np.asarray(s_guess) / self.GRID_M).astype(int), 0, last)
         idx = np.clip(k0[:, None] + np.arange(-half, half + 1)[None, :], 0, last)
-        d2 = np.sum((self.points[idx] - pts[:, None, :]) ** 2, axis=2)
+        diff = self.points[idx] - pts[:, None, :]
+        d2 = np.einsum('kwd,kwd->kw', diff, diff)
         best = idx[np.arange(len(pts)), np.argmin(d2, axis=1)]
         # refine on the segment around the best grid point
         t = self.tangents[best]
