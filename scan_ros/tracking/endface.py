@@ -102,7 +102,9 @@ def _end_index(on: np.ndarray, ok: np.ndarray, first: int, clear: int, least_cle
     """Sub-sample index where the tube's samples stop for good (the first one from
     ``first`` on that is followed by ``clear`` samples off the tube), or the problem."""
     n = len(on)
-    run = np.concatenate([np.cumsum(on[::-1])[::-1], [0]])       # tube samples from j on
+    # tube samples from j on (plain lists: read one by one below)
+    run = np.concatenate([np.cumsum(on[::-1])[::-1], [0]]).tolist()
+    on = on.tolist()
     for j in range(first, n):
         if not on[j]:
             continue
