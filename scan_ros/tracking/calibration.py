@@ -449,18 +449,7 @@ class PixelScale:
     def width_px(self, length_m: float, x: float, y: float, tx: float, ty: float) -> float:
         """How wide a band ``length_m`` wide in the plane looks at pixel (x, y) across the
         image direction (tx, ty) it runs along [px]."""
-        # self.jacobian(x, y), written out (this runs once per cross profile)
-        gx = min(max(x / self.step, 0.0), self.cols - 1.000001)
-        gy = min(max(y / self.step, 0.0), self.rows - 1.000001)
-        i, j = int(gy), int(gx)
-        fy, fx = gy - i, gx - j
-        ex, ey = 1 - fx, 1 - fy
-        r0, r1 = self._cells[i], self._cells[i + 1]
-        p0, p1, q0, q1 = r0[j], r0[j + 1], r1[j], r1[j + 1]
-        a = (p0[0] * ex + p1[0] * fx) * ey + (q0[0] * ex + q1[0] * fx) * fy
-        b = (p0[1] * ex + p1[1] * fx) * ey + (q0[1] * ex + q1[1] * fx) * fy
-        c = (p0[2] * ex + p1[2] * fx) * ey + (q0[2] * ex + q1[2] * fx) * fy
-        d = (p0[3] * ex + p1[3] * fx) * ey + (q0[3] * ex + q1[3] * fx) * fy
+        a, b, c, d = self.jacobian(x, y)
         # the band's direction and normal in the plane
         px_, pz = a * tx + b * ty, c * tx + d * ty
         norm = math.hypot(px_, pz)

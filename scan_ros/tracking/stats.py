@@ -10,14 +10,20 @@ import math
 import numpy as np
 
 
+def _sorted(values: np.ndarray | list, what: str) -> np.ndarray | None:
+    """The values sorted (float64), or None if any is NaN (NaN sorts last)."""
+    x = np.sort(np.asarray(values, dtype=np.float64).ravel())
+    if len(x) == 0:
+        raise ValueError(f'{what} of an empty array')
+    return None if math.isnan(x[-1]) else x
+
+
 def percentile(values: np.ndarray | list, q: float) -> float:
     """The ``q``-th percentile (0-100) of ``values`` (numpy's default, 'linear' method)."""
-    x = np.sort(np.asarray(values, dtype=np.float64).ravel())
-    n = len(x)
-    if n == 0:
-        raise ValueError('percentile of an empty array')
-    if math.isnan(x[-1]):
+    x = _sorted(values, 'percentile')
+    if x is None:
         return math.nan
+    n = len(x)
     index = (n - 1) * (q / 100.0)
     lo = math.floor(index)
     t = index - lo
@@ -30,11 +36,8 @@ def percentile(values: np.ndarray | list, q: float) -> float:
 
 def median(values: np.ndarray | list) -> float:
     """The median of ``values`` (the mean of the two middle ones for an even count)."""
-    x = np.sort(np.asarray(values, dtype=np.float64).ravel())
-    n = len(x)
-    if n == 0:
-        raise ValueError('median of an empty array')
-    if math.isnan(x[-1]):
+    x = _sorted(values, 'median')
+    if x is None:
         return math.nan
-    mid = n // 2
-    return float(x[mid]) if n % 2 else 0.5 * (float(x[mid - 1]) + float(x[mid]))
+    mid = len(x) // 2
+    return float(x[mid]) if len(x) % 2 else 0.5 * (float(x[mid - 1]) + float(x[mid]))
