@@ -137,8 +137,9 @@ def test_recording_read_back_topic_by_topic(run):
 def test_calibration_recovers_the_simulated_rigs_true_parameters(run):
     cal = run.summary['calibration']
     assert cal['success']
-    assert cal['youngs_modulus_pa'] == pytest.approx(TRUE_E, rel=0.05)
-    assert cal['friction_coefficient'] == pytest.approx(TRUE_MU, abs=0.03)
+    assert cal['youngs_modulus_pa'] == pytest.approx(TRUE_E, rel=0.05), cal
+    assert cal['friction_coefficient'] == pytest.approx(TRUE_MU, abs=0.03), (
+        cal, read_steps(run.run_dir))
     tip = run.summary['tip_error']
     # the fitted model predicts the (well-behaved) steps far better than the nominal one
     assert tip['fitted_steps_mean_mm'] < 0.3
