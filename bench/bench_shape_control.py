@@ -19,7 +19,11 @@ The simulated manipulator differs from the controller's model as the issue asks 
   machine): ``shape_loop_step_error_mm`` / ``_max_mm`` (true tip error, held after the
   controller reports settled, 30 deg steps 0 -> 150 deg and back, the online estimate on),
   ``shape_loop_settle_median_s`` / ``_max_s`` (goal to settled, as the controller says),
-  ``shape_loop_sine_rms_mm`` (the sinusoid, after the steps), and the wall time of one
+  ``shape_loop_sine_rms_mm`` (the sinusoid, after the steps: the true tip against the true
+  manipulator's tip at the reference angle on the branch its knots hold, as the demo's
+  report measures it; ``shape_loop_sine_rms_loading_mm`` always against the pulled
+  branch's tip, which counts the 1.8 mm between the branches at 90 deg while the
+  reference releases), and the wall time of one
   controller cycle, ``shape_controller_cycle_ms`` (median) and ``_p99_ms``.
 """
 
@@ -42,13 +46,15 @@ STEP_TIMEOUT_S = 12.0
 
 
 def _loop_parts():
+    from scan_ros.control.shape_controller import ShapeControllerConfig
     from scan_ros.control.shape_map import LOADING, ShapeMap
     from scan_ros.model import ScanModel, load_parameters
     nominal = load_parameters()
     true = nominal.replace(youngs_modulus_pa=nominal.youngs_modulus_pa * 0.9,
                            friction_coefficient=nominal.friction_coefficient * 1.5)
-    model_map = ShapeMap(ScanModel(nominal), 9.0, 0.0, step_n=0.1)
-    true_map = ShapeMap(ScanModel(true), 9.0, 0.0, step_n=0.1)
+    pretension = ShapeControllerConfig().pretension_n     # the shipped antagonist tension
+    model_map = ShapeMap(ScanModel(nominal), 9.0, pretension, step_n=0.1)
+    true_map = ShapeMap(ScanModel(true), 9.0, pretension, step_n=0.1)
     return true, model_map, true_map, LOADING
 
 
@@ -104,12 +110,15 @@ def shape_loop_figures() -> dict[str, float]:
     loop.run(8.0)
     start = loop.clock()
     sine: list[float] = []
+    sine_loading: list[float] = []
 
     def stream(now: float) -> None:
         goal = -amplitude * math.cos(2 * math.pi * frequency * (now - start))
         loop.controller.set_goal_angle(goal, now)
         tip = loop.rig.shape().tip_position_m[[0, 2]]
-        sine.append(float(np.linalg.norm(tip - true_map.tip_for_angle(goal, loading))))
+        held = true_map.angle_of_tip(tip).branch      # the branch the knots hold (the report's)
+        sine.append(float(np.linalg.norm(tip - true_map.tip_for_angle(goal, held))))
+        sine_loading.append(float(np.linalg.norm(tip - true_map.tip_for_angle(goal, loading))))
     loop.run(1.0 / frequency, stream)
     cycles = np.asarray(cycle_s) * 1e3
     return {'shape_loop_step_error_mm': 1e3 * float(np.mean(errors)),
@@ -117,6 +126,8 @@ def shape_loop_figures() -> dict[str, float]:
             'shape_loop_settle_median_s': float(np.median(settle)),
             'shape_loop_settle_max_s': float(np.max(settle)),
             'shape_loop_sine_rms_mm': 1e3 * math.sqrt(float(np.mean(np.square(sine)))),
+            'shape_loop_sine_rms_loading_mm':
+                1e3 * math.sqrt(float(np.mean(np.square(sine_loading)))),
             'shape_controller_cycle_ms': float(np.median(cycles)),
             'shape_controller_cycle_p99_ms': float(np.percentile(cycles, 99))}
 

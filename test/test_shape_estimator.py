@@ -14,12 +14,15 @@ TRUTH = NOMINAL.replace(youngs_modulus_pa=NOMINAL.youngs_modulus_pa * 0.9,
                         friction_coefficient=NOMINAL.friction_coefficient * 1.5)
 
 
-def pairs(tensions, params=TRUTH, tip_error_m=0.0):
+def pairs(tensions, params=TRUTH, tip_error_m=0.0, pretension_n=0.0, side=1.0):
+    """Loading-branch pairs: the agonist (cable a, or b for ``side`` -1) pulled, the
+    antagonist held at ``pretension_n`` and paid out."""
     model, shape, out = ScanModel(params), None, []
     for t in tensions:
-        shape = model.solve(t, 0.0, sliding=(1.0, -1.0), initial=shape)
+        ta, tb = (t, pretension_n) if side > 0 else (pretension_n, t)
+        shape = model.solve(ta, tb, sliding=(side, -side), initial=shape)
         x, _, z = shape.tip_position_m
-        out.append(PairSample(t, 0.0, x + tip_error_m, z, 1.0, shape.bending_angle_rad))
+        out.append(PairSample(ta, tb, x + tip_error_m, z, 1.0, shape.bending_angle_rad))
     return out
 
 
@@ -33,6 +36,20 @@ def test_settled_pairs_give_back_the_true_modulus_and_friction():
     assert estimate.friction_coefficient == pytest.approx(TRUTH.friction_coefficient, abs=0.005)
     assert estimate.mean_residual_m < 1e-5
     assert estimate.fitted == ('youngs_modulus', 'friction')
+
+
+@pytest.mark.parametrize('side', [1.0, -1.0])
+def test_with_a_taut_antagonist_its_own_friction_is_fitted_the_way_it_slides(side):
+    # a taut antagonist is paid out while the agonist is pulled: fitted as if it were pulled
+    # too, its knots' friction would come out with the wrong sign and bias E and friction
+    estimator = ShapeEstimator(NOMINAL)
+    for p in pairs([1.5, 2.7, 3.9, 5.1, 6.3], pretension_n=0.5, side=side):
+        estimator.add(p)
+    estimate = estimator.fit()
+    assert estimate is not None, estimator.last_problem
+    assert estimate.youngs_modulus_pa == pytest.approx(TRUTH.youngs_modulus_pa, rel=0.01)
+    assert estimate.friction_coefficient == pytest.approx(TRUTH.friction_coefficient, abs=0.005)
+    assert estimate.mean_residual_m < 1e-5
 
 
 def test_a_pair_the_knots_held_from_a_higher_tension_is_dropped():

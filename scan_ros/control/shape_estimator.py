@@ -63,6 +63,16 @@ class Estimate:
     fitted: tuple[str, ...]
 
 
+def _calibration_sample(pair: PairSample) -> calibration.Sample:
+    """The pair as the calibration's sample: the agonist (the tauter cable) slides as
+    ``pair.sliding`` says, the antagonist the other way, as in the controller's map (with a
+    pretension the antagonist's own friction counts)."""
+    a_pulls = pair.tension_a_n >= pair.tension_b_n
+    slide_a = pair.sliding if a_pulls else -pair.sliding
+    return calibration.Sample(pair.tension_a_n, pair.tension_b_n, pair.tip_x_m, pair.tip_z_m,
+                              slide_a, sliding_b=-slide_a)
+
+
 class ShapeEstimator:
     """Windowed refit of E and the friction (see the module docs)."""
 
@@ -128,8 +138,7 @@ class ShapeEstimator:
         another thread); the new estimate, or None (the estimate stays)."""
         self._new = 0
         pairs = list(self.samples if window is None else window)
-        samples = [calibration.Sample(s.tension_a_n, s.tension_b_n, s.tip_x_m, s.tip_z_m,
-                                      s.sliding) for s in pairs]
+        samples = [_calibration_sample(s) for s in pairs]
         friction = bool(pairs) and \
             max(abs(s.angle_rad) for s in pairs) >= self.friction_min_rad
         if len(samples) < self.min_samples:

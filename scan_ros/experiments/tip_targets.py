@@ -91,6 +91,7 @@ class TipTargetsRunner:
         self.state = 'idle'
         self._durations: list[float] = []
         self._phase = ''
+        self._feedback: bool | None = None      # the controller's feedback, as confirmed
 
     def eta_s(self, done: int) -> float:
         left = self.steps[done:]
@@ -141,11 +142,17 @@ class TipTargetsRunner:
     # -- steps ---------------------------------------------------------------------------------
     def _prepare(self, step: Step) -> None:
         io = self.io
-        if step.extra.get('reset') and not io.controller('reset'):
-            raise RuntimeError('shape_controller/reset did not answer: is '
-                               'shape_controller_node running?')
-        if not io.controller('feedback', bool(step.extra.get('feedback', True))):
+        if step.extra.get('reset'):
+            if not io.controller('reset'):
+                raise RuntimeError('shape_controller/reset did not answer: is '
+                                   'shape_controller_node running?')
+            self._feedback = None           # set it again after a reset, whatever it was
+        feedback = bool(step.extra.get('feedback', True))
+        if feedback == self._feedback:
+            return              # confirmed for an earlier step: no service round trip
+        if not io.controller('feedback', feedback):
             raise RuntimeError('shape_controller/enable_feedback did not answer')
+        self._feedback = feedback
 
     def run_step(self, step: Step) -> dict[str, Any]:
         self._report(step.index + 1, 'running', step.label)

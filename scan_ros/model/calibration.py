@@ -58,6 +58,14 @@ class Sample:
     bending_angle_rad: float | None = None
     tip_displacement_m: float | None = None   # along the force, from the tip without it
     where: str = ''                       # for messages, e.g. 'data.csv line 4'
+    # cable b's own direction where it differs from cable a's (a taut antagonist is paid
+    # out while the agonist is pulled); None: as ``sliding``
+    sliding_b: float | None = None
+
+    @property
+    def slide(self) -> float | tuple[float, float]:
+        """The model's ``sliding`` argument: one direction, or one per cable."""
+        return self.sliding if self.sliding_b is None else (self.sliding, self.sliding_b)
 
     @property
     def has_tip(self) -> bool:
@@ -178,14 +186,14 @@ def predict_samples(params: ManipulatorParameters | ScanModel, samples: list[Sam
     shape = None
     for i, s in enumerate(samples):
         shape = model.solve(s.tension_a_n, s.tension_b_n, tip_force_n=(s.tip_force_x_n, 0, 0),
-                            sliding=s.sliding, initial=shape)
+                            sliding=s.slide, initial=shape)
         tip = shape.tip_position_m[[0, 2]]
         out[i, :3] = tip[0], tip[1], shape.bending_angle_rad
         out[i, 4] = shape.max_peak_strain
         if s.tip_displacement_m is not None:
-            key = (s.tension_a_n, s.tension_b_n, s.sliding)
+            key = (s.tension_a_n, s.tension_b_n, s.slide)
             if key not in references:
-                references[key] = model.solve(s.tension_a_n, s.tension_b_n, sliding=s.sliding,
+                references[key] = model.solve(s.tension_a_n, s.tension_b_n, sliding=s.slide,
                                               initial=shape).tip_position_m[[0, 2]]
             out[i, 3] = math.copysign(1.0, s.tip_force_x_n) * float(tip[0] - references[key][0])
     return out
@@ -231,9 +239,9 @@ def check_samples(samples: Sequence[Sample], params: ManipulatorParameters) -> N
     reach = 1.1 * length
     for i, s in enumerate(samples):
         where = s.where or f'sample {i + 1}'
-        if s.sliding not in (1.0, -1.0):
+        if s.sliding not in (1.0, -1.0) or s.sliding_b not in (None, 1.0, -1.0):
             raise CalibrationError(f'{where}: sliding must be +1 (pulled) or -1 (released), '
-                                   f'got {s.sliding:g}')
+                                   f'got {s.slide}')
         if s.has_tip:
             distance = math.hypot(s.tip_x_m, s.tip_z_m - params.base_height_m)
             if distance > reach:
