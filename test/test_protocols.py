@@ -219,3 +219,19 @@ def test_runner_abort_runs_safe_stop_and_keeps_finished_records():
     assert rig.safe and runner.state == 'aborted'
     assert 0 < len(runner.records) < len(steps)
     assert rig.reports[-1].state == 'aborted'
+
+
+@pytest.mark.parametrize('sides, expected_deg', [
+    ('both', [0, 30, 60, 30, 0, -30, -60, -30, 0]),
+    ('positive', [0, 30, 60, 30, 0]),
+])
+def test_tip_targets_goals_both_ways_on_the_sides_asked(sides, expected_deg):
+    cfg = ProtocolConfig(protocol='tip_targets', target_max_rad=math.radians(60),
+                         target_step_rad=math.radians(30), target_sides=sides,
+                         sinusoid_amplitude_rad=0.0)
+    steps = build_steps(cfg)
+    for phase in ('open_loop', 'closed_loop'):
+        goals = [math.degrees(s.extra['goal_rad']) for s in steps if s.extra['phase'] == phase]
+        assert goals == pytest.approx(expected_deg, abs=1e-6)
+    with pytest.raises(ConfigError):
+        from_mapping(ProtocolConfig, {'protocol': 'tip_targets', 'target_sides': 'negative'})

@@ -18,7 +18,7 @@ def result(tmp_path_factory):
     from scan_ros.cli.demo import TIP_TARGETS, run_demo
     out = tmp_path_factory.mktemp('tip_targets')
     return run_demo(out, protocol=TIP_TARGETS, run_name='short', say=lambda _t: None,
-                    protocol_params={'target_max_rad': math.pi / 2,
+                    protocol_params={'target_sides': 'both', 'target_max_rad': math.pi / 2,
                                      'target_step_rad': math.pi / 2,
                                      'sinusoid_amplitude_rad': 0.0},
                     settle={'settle_window_s': 0.3, 'settle_timeout_s': 12.0})

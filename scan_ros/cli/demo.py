@@ -52,6 +52,11 @@ FREE_BENDING, TIP_TARGETS = 'free_bending', 'tip_targets'
 # tip_targets: the shape controller needs the tracked tip fast and fresh, nothing needs the
 # model's prediction fast: less of the interpreter for model_node (one process runs all)
 TIP_TARGETS_NODES = {'model_node': {'max_rate_hz': 5.0}}
+# tip_targets: the goals on the +x side only (0 -> 150 -> 0 deg, both ways, open and closed
+# loop): the simulated manipulator is mirror-symmetric, so the -x side would repeat the same
+# figures and double the run (the sinusoid still crosses to -90 deg); a bench run (the
+# protocol's default) takes both sides
+TIP_TARGETS_PROTOCOL = {'target_sides': 'positive'}
 # tip_targets: the simulated manipulator differs from the nominal model by these factors
 TIP_TARGETS_TRUTH = {'youngs_modulus': 0.9, 'friction': 1.5}
 
@@ -97,6 +102,8 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
     if protocol == FREE_BENDING:
         exp_params.update({'cycles': int(cycles), 'tension_max_n': float(max_tension_n),
                            'tension_step_n': float(step_n)})
+    if protocol == TIP_TARGETS:
+        exp_params.update(TIP_TARGETS_PROTOCOL)
     exp_params.update(protocol_params or {})
     exp_params.update(settle or {})
     sim = {'youngs_modulus_pa': float(true_modulus_pa),

@@ -50,6 +50,10 @@ class ProtocolConfig:
         low=0.0, high=4.0)
     target_step_rad: float = setting(
         0.5236, 'tip_targets: step between goals (30 deg) [rad]', low=0.01, high=4.0)
+    target_sides: str = setting(
+        'both', "tip_targets: goals on 'both' sides of straight, or on the 'positive' (+x, "
+        'cable a) side only (on a mirror-symmetric simulated rig the -x side repeats it)',
+        choices=('both', 'positive'))
     open_loop: bool = setting(
         True, 'tip_targets: also run the goals feedforward only (first), for comparison; '
         'the estimator learns meanwhile, the closed loop starts with its estimate')
@@ -162,9 +166,12 @@ def stiffness_steps(cfg: ProtocolConfig) -> list[Step]:
 
 def target_angles(cfg: ProtocolConfig) -> list[float]:
     """0 -> +max -> -max -> 0 by ``target_step_rad``: every goal is reached once pulling
-    away from straight and once releasing toward it, on both sides [rad]."""
+    away from straight and once releasing toward it, on both sides (``target_sides``
+    'positive': 0 -> +max -> 0) [rad]."""
     up = levels(0.0, cfg.target_max_rad, cfg.target_step_rad) if cfg.target_max_rad > 0 \
         else [0.0]
+    if cfg.target_sides == 'positive':
+        return up + up[-2::-1]
     down = [-a for a in up[1:]]
     return up + up[-2::-1] + down + down[-2::-1] + [0.0]
 
