@@ -127,7 +127,7 @@ bringup:
 /**/shape_controller_node:
   ros__parameters:
     max_tension_n: 9.0          # below servo_node's tension_limit_n (10 N)
-    pretension_n: 0.3          # the antagonist never goes slack (a slack cable is taken up slowly)
+    pretension_n: 0.0
     rate_hz: 25.0
     feedback: true
     estimate: true

@@ -88,9 +88,9 @@ class ShapeControllerConfig:
         9.0, 'setpoints stay below this; the reachable set ends here (keep it below '
         "servo_node's tension_limit_n) [N]", low=0.1, high=50.0, read_only=True)
     pretension_n: float = setting(
-        0.3, "the antagonist's tension, never less (0: slack, as in the model's free "
-        'bending; a slack antagonist must take up millimetres of cable before it can pull, '
-        'at a bounded rate, and stalls the bending where a motion crosses straight) [N]',
+        0.0, "the antagonist's tension (0: slack, as in the model's free bending; a taut "
+        'antagonist keeps a stream through straight from stalling on slack, but its '
+        'tension loop then has to arrive too before a rest is judged: slower steps) [N]',
         low=0.0, high=5.0, read_only=True)
     take_up_n: float = setting(
         0.2, 'while a streamed goal is within take_up_rad of straight, the antagonist is '
