@@ -81,6 +81,11 @@ class Bringup:
         if not self.params_file.is_file():
             raise ConfigError(f'{self.params_file}: no such parameter file')
         self.config = load_bringup_config(self.params_file)
+        if 'nodes' in (overrides or {}).get('bringup', {}):
+            self.config.nodes = list(overrides['bringup']['nodes'])
+            unknown = [n for n in self.config.nodes if n not in NODES]
+            if unknown:
+                raise ConfigError(f'bringup: unknown node(s) {", ".join(unknown)}')
         if self.config.rig == 'virtual_bench':
             raise ConfigError(f'{self.params_file}: rig virtual_bench runs every node in its '
                               'own process: bringup --processes (or ros2 launch scan_ros '
