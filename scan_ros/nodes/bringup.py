@@ -50,11 +50,15 @@ class BringupConfig:
 
 def load_bringup_config(path: str | os.PathLike) -> BringupConfig:
     cfg = load_section(BringupConfig, path, 'bringup')
-    unknown = [n for n in cfg.nodes if n not in NODES]
-    if unknown:
-        raise ConfigError(f'{path} [bringup]: unknown node(s) {", ".join(unknown)} '
-                          f'(known: {", ".join(NODES)})')
+    _check_nodes(cfg.nodes, f'{path} [bringup]')
     return cfg
+
+
+def _check_nodes(nodes: list[str], where: str) -> None:
+    unknown = [n for n in nodes if n not in NODES]
+    if unknown:
+        raise ConfigError(f'{where}: unknown node(s) {", ".join(unknown)} '
+                          f'(known: {", ".join(NODES)})')
 
 
 def _overrides(values: dict[str, Any] | None) -> list:
@@ -83,9 +87,7 @@ class Bringup:
         self.config = load_bringup_config(self.params_file)
         if 'nodes' in (overrides or {}).get('bringup', {}):
             self.config.nodes = list(overrides['bringup']['nodes'])
-            unknown = [n for n in self.config.nodes if n not in NODES]
-            if unknown:
-                raise ConfigError(f'bringup: unknown node(s) {", ".join(unknown)}')
+            _check_nodes(self.config.nodes, 'bringup overrides')
         if self.config.rig == 'virtual_bench':
             raise ConfigError(f'{self.params_file}: rig virtual_bench runs every node in its '
                               'own process: bringup --processes (or ros2 launch scan_ros '
