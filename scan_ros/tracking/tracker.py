@@ -5,8 +5,12 @@ one smooth curve of the manipulator's known length to what the walk saw
 (:mod:`.centreline`) and takes the curve's end as the tip, moved across onto the tube's
 axis where two cross profiles just before the tip agree on where it is. If the result of
 that walk fails a check below, a second walk that keeps the width the tube is seen to have
-(:mod:`.seen_width_walk`) is fitted and checked the same way, and taken if it passes. It
-checks every result before it is reported:
+(:mod:`.seen_width_walk`) is fitted and checked the same way, and taken if it passes; if
+that fails too, two walks that search whole arcs segment by segment (:mod:`.arc_search`)
+are tried in turn, and their result must also have the tube found on the fitted axis at
+the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter): their points are
+placed less precisely, and a curve that leaves the tube sideways at the tip can pass the
+end check by itself. It checks every result before it is reported:
 
 * the walk must have seen the tube to within ``max_end_gap_m`` of the tip, with at most
   ``max_gap_m`` hidden on the way, and the fitted curve must follow what it saw (no point
@@ -40,6 +44,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scan_ros.config import setting
+from scan_ros.tracking.arc_search import CENTRES as ARC_CENTRES
+from scan_ros.tracking.arc_search import ArcSearchTracer
 from scan_ros.tracking.calibration import PixelScale, PlaneCalibration
 from scan_ros.tracking.centreline import Centreline
 from scan_ros.tracking.endface import check_end
@@ -204,6 +210,7 @@ class BackboneTracker:
     MAX_CURVATURE_M = 150.0   # sharpest bend the walk follows [rad/m] (215 deg/38 mm: 100)
     MARKER_ALONG = 0.03       # the marker within this share of the length of where it must be
     RECENTRE_AGREE = 0.1      # the two profiles at the tip agree within this share of D
+    TIP_ON_AXIS = 0.15        # an arc walk's tip: the tube's axis this close to it [D]
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
                  ) -> None:
@@ -239,6 +246,7 @@ class BackboneTracker:
         # the walks in the order they are tried (see measure)
         self.tracer = Tracer(params)
         self.walks = (self.tracer, SeenWidthTracer(params))
+        self.arc_walks = tuple(ArcSearchTracer(params, centre) for centre in ARC_CENTRES)
         self.marker = None
         if cfg.marker_color != 'none':
             self.marker = MarkerFinder(cfg.marker_color, cfg.marker_diameter_m * ppm,
@@ -277,9 +285,10 @@ class BackboneTracker:
         """One frame on its own (no temporal checks).
 
         The walk with the calibrated width goes first; if what it saw does not pass every
-        check, the walk that keeps the tube's seen width is tried, and its result is taken
-        if it passes them all (the same fit and checks judge both). A frame neither gives a
-        checked tip for is lost with the first walk's reason.
+        check, the walk that keeps the tube's seen width is tried, then the arc-search
+        walks, and the first result that passes them all is taken (the same fit and checks
+        judge every walk; the arc walks' tips must also be confirmed on the axis). A frame
+        no walk gives a checked tip for is lost with the first walk's reason.
         """
         problem = self._check_frame(image)
         if problem:
@@ -290,10 +299,25 @@ class BackboneTracker:
             if res.ok:
                 return res
             first = first or res
-        return first
+        return self._by_arcs(image) or first
 
-    def _from_trace(self, image: np.ndarray, trace: Trace) -> TrackResult:
-        """The tip and backbone from one walk's points, checked (see the module docs)."""
+    def _by_arcs(self, image: np.ndarray) -> TrackResult | None:
+        """The first arc-search walk's result that passes every check, with the tip
+        confirmed on the tube's axis by cross profiles (their points are placed less
+        precisely than the profile walks', and a curve that leaves the tube sideways at the
+        tip can pass the end check by itself); None if neither does."""
+        for walk in self.arc_walks:
+            res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px),
+                                   confirm_tip=True)
+            if res.ok:
+                return res
+        return None
+
+    def _from_trace(self, image: np.ndarray, trace: Trace, confirm_tip: bool = False
+                    ) -> TrackResult:
+        """The tip and backbone from one walk's points, checked (see the module docs).
+        ``confirm_tip``: without a marker, the tube must be found on the fitted axis at the
+        tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter)."""
         cfg = self.cfg
         length, diameter = cfg.manipulator_length_m, cfg.manipulator_diameter_m
         if trace.stop == 'left image':
@@ -337,19 +361,24 @@ class BackboneTracker:
             factors['end_position'] = 1.0 - abs(end.end_m - length) / cfg.end_tolerance_m
         if end.problem:
             return self._lost(end.problem, trace, factors)
-        res = self._result(curve, length, bridged, trace, False, factors,
-                           self._lateral_at_tip(image, curve))
+        lateral = self._lateral_at_tip(image, curve, strict=confirm_tip)
+        if lateral is None or (confirm_tip and abs(lateral) > self.TIP_ON_AXIS * diameter):
+            return self._lost('the tube is not found on the fitted axis at the tip', trace,
+                              factors)
+        res = self._result(curve, length, bridged, trace, False, factors, lateral)
         res.extra['end_offset_m'] = end.end_m - length
         return res
 
-    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline) -> float:
+    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline, strict: bool = False
+                        ) -> float | None:
         """How far the tube's axis lies beside the fitted curve at the tip [m, along the
         curve's left normal], from two cross profiles 0.6 and 1.2 diameters before it.
 
         The curve is fitted to the whole walk, and where the walk ran a little off the axis
         over a stretch (a white tube over a white ruler, a curl) it carries that sideways
         into the tip. The profiles there must each find a pair of edges at the tube's
-        calibrated width and agree with each other; else the curve is kept (0).
+        calibrated width and agree with each other; else the curve is kept (0), or, if
+        ``strict``, None (the tip is not confirmed on the axis).
         """
         d = self.cfg.manipulator_diameter_m
         prof = self.tracer.profiler
@@ -364,13 +393,13 @@ class BackboneTracker:
             wpx = self.scale.width_px(d, a[0], a[1], e[0], e[1])
             hit = prof.find(v, k0, k1, wpx, 0.3 * wpx)
             if hit is None or hit.kind not in (PAIR, ANCHORED):
-                return 0.0
+                return None if strict else 0.0
             centres.append(a + hit.offset_px * np.array([-e[1], e[0]]))
         q = self.cal.pixels_to_plane(np.array(centres))
         normal = curve.normals(t[::2])
         offsets = [float((q[i] - p[2 * i]) @ normal[i]) for i in range(2)]
         if abs(offsets[0] - offsets[1]) > self.RECENTRE_AGREE * d:
-            return 0.0
+            return None if strict else 0.0
         return 0.5 * (offsets[0] + offsets[1])
 
     # --- the curve ----------------------------------------------------------------------
