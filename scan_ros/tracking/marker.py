@@ -65,18 +65,21 @@ class MarkerFinder:
         h, w = bgr.shape[:2]
         small = bgr if f == 1 else cv2.resize(bgr, (w // f, h // f),
                                               interpolation=cv2.INTER_NEAREST)
-        mask = self._mask(small)
-        count, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
         min_area = 0.2 * self.expected_area / (f * f)
-        cand = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= min_area]
-        if not cand:
-            return None, 'marker not seen'
-        if hint_px is not None:
-            hint = np.asarray(hint_px, float) / f
-            best = min(cand, key=lambda i: float(np.linalg.norm(cents[i] - hint)))
-        else:
-            best = max(cand, key=lambda i: stats[i, cv2.CC_STAT_AREA])
-        x, y, bw, bh = stats[best, :4]
+        hint = None if hint_px is None else np.asarray(hint_px, float) / f
+        box = None if hint is None else self._near_hint(small, hint, min_area)
+        if box is None:
+            mask = self._mask(small)
+            count, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+            cand = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= min_area]
+            if not cand:
+                return None, 'marker not seen'
+            if hint is not None:
+                best = min(cand, key=lambda i: float(np.linalg.norm(cents[i] - hint)))
+            else:
+                best = max(cand, key=lambda i: stats[i, cv2.CC_STAT_AREA])
+            box = stats[best, :4]
+        x, y, bw, bh = box
         pad = int(np.ceil(0.5 * self.diameter_px)) + 2 * f
         x0, y0 = max(0, x * f - pad), max(0, y * f - pad)
         x1, y1 = min(w, (x + bw) * f + pad), min(h, (y + bh) * f + pad)
@@ -86,18 +89,58 @@ class MarkerFinder:
         if n < 2:
             return None, 'marker not seen'
         k = 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA]))
-        core = (labels == k).astype(np.uint8)
         area = float(st[k, cv2.CC_STAT_AREA])
-        centre = self._weighted_centre(patch, core)
+        # the centre is weighed over the blob dilated twice by 3x3: only its bounding box
+        # grown by 2 pixels is read (the rest of the patch has no weight)
+        bx, by, bw, bh = st[k, :4].tolist()
+        px0, py0 = max(bx - 2, 0), max(by - 2, 0)
+        px1, py1 = min(bx + bw + 2, patch.shape[1]), min(by + bh + 2, patch.shape[0])
+        core = (labels[py0:py1, px0:px1] == k).astype(np.uint8)
+        centre = self._weighted_centre(patch[py0:py1, px0:px1], core)
         if centre is None:
             return None, 'marker not seen'
-        centre += (x0, y0)
+        centre += (x0 + px0, y0 + py0)
         ratio = area / self.expected_area
         if ratio < self.MIN_AREA:
             return None, f'marker partly hidden ({100 * ratio:.0f}% of its area seen)'
         if ratio > 2.0:
             return None, f'marker blob too large ({ratio:.1f}x the bead)'
         return MarkerHit(centre, ratio), ''
+
+    def _near_hint(self, small: np.ndarray, hint: np.ndarray, min_area: float
+                   ) -> np.ndarray | None:
+        """The bounding box (x, y, w, h) in ``small`` of the blob nearest ``hint`` that the
+        whole-image search would pick, found in a window around the hint (the hue
+        conversion and labelling of the whole image cost more than the rest of the frame's
+        marker search); None when the window cannot tell (no blob in it, a blob cut by its
+        edge, or the nearest blob further from the hint than the window's edge), and the
+        whole image is searched."""
+        hs, ws = small.shape[:2]
+        r = int(max(16.0, 4.0 * self.diameter_px / self._factor))
+        cx, cy = int(hint[0]), int(hint[1])
+        x0, y0 = max(0, cx - r), max(0, cy - r)
+        x1, y1 = min(ws, cx + r + 1), min(hs, cy + r + 1)
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return None
+        count, _, stats, cents = cv2.connectedComponentsWithStats(
+            self._mask(small[y0:y1, x0:x1]), connectivity=8)
+        sw, sh = x1 - x0, y1 - y0
+        best, best_d = None, np.inf
+        for i in range(1, count):
+            x, y, bw, bh, area = stats[i].tolist()
+            if (x == 0 and x0 > 0) or (y == 0 and y0 > 0) or \
+                    (x + bw == sw and x1 < ws) or (y + bh == sh and y1 < hs):
+                return None             # cut by the window: its area and centre unknown
+            if area >= min_area:
+                d = float(np.linalg.norm(cents[i] + (x0, y0) - hint))
+                if d < best_d:
+                    best, best_d = i, d
+        # a blob outside the window lies further from the hint than the window's edges
+        edges = [hint[0] - x0 if x0 > 0 else np.inf, x1 - hint[0] if x1 < ws else np.inf,
+                 hint[1] - y0 if y0 > 0 else np.inf, y1 - hint[1] if y1 < hs else np.inf]
+        if best is None or best_d >= min(edges) - 1.0:
+            return None
+        return stats[best, :4] + (x0, y0, 0, 0)
 
     @staticmethod
     def _weighted_centre(patch: np.ndarray, core: np.ndarray) -> np.ndarray | None:
