@@ -53,7 +53,8 @@ class Centreline:
         self.length = float(length_m)
         self.knots = int(knots)
         self.spacing = self.length / self.knots
-        self.s, self._basis, self._second = _grid(self.length, self.knots, float(beyond_m))
+        self.s, self._basis, self._second, self._hats = _grid(self.length, self.knots,
+                                                              float(beyond_m))
         self.a = np.zeros(self.knots)           # heading of each knot minus heading0
         self._update()
 
@@ -79,10 +80,9 @@ class Centreline:
         self._heading = heading
         self._jac_cache = None          # computed when a fit step needs it
 
-    @property
-    def _jac(self) -> np.ndarray:
-        """d(point)/d(a_j) on the grid (grid, knots, 2): turning the heading at s' swings
-        everything beyond it."""
+    def _jac(self, k: np.ndarray) -> np.ndarray:
+        """d(point)/d(a_j) at grid points ``k`` (len(k), knots, 2): turning the heading at
+        s' swings everything beyond it."""
         if self._jac_cache is None:
             heading = self._heading
             nrm = np.empty((len(heading), 2))
@@ -90,14 +90,18 @@ class Centreline:
             np.negative(nrm[:, 0], out=nrm[:, 0])
             np.cos(heading, out=nrm[:, 1])
             nrm *= self.GRID_M
-            jac = np.empty((len(heading) + 1, self.knots, 2))
-            jac[0] = 0.0
-            np.cumsum(self._basis[:, :, None] * nrm[:, None, :], axis=0, out=jac[1:])
-            self._jac_cache = jac
-        return self._jac_cache
+            # each knot's hat is non-zero over a few grid steps only: its running sum is
+            # taken over those (the same sums as over the whole grid, which adds zeros)
+            rows, values, _ = self._hats
+            sums = np.zeros((self.knots, rows.shape[1] + 1, 2))
+            np.cumsum(values[:, :, None] * nrm[rows], axis=1, out=sums[:, 1:])
+            self._jac_cache = sums.reshape(-1, 2)
+        return np.take(self._jac_cache, self._hats[2][k], axis=0)
 
     def _index(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        i = np.clip(np.asarray(s, float) / self.GRID_M, 0.0, len(self.s) - 1.000001)
+        # np.minimum/np.maximum: np.clip's argument handling costs more than the clipping
+        i = np.minimum(np.maximum(np.asarray(s, float) / self.GRID_M, 0.0),
+                       len(self.s) - 1.000001)
         k = i.astype(int)
         return k, (i - k)[..., None]
 
@@ -164,15 +168,16 @@ class Centreline:
         """:meth:`feet`, and the grid index, fraction and left normal at each foot."""
         half = int(np.ceil(window_m / self.GRID_M))
         last = len(self.s) - 1
-        k0 = np.clip(np.round(np.asarray(s_guess) / self.GRID_M).astype(int), 0, last)
-        idx = np.clip(k0[:, None] + np.arange(-half, half + 1)[None, :], 0, last)
+        k0 = np.minimum(np.maximum(np.round(np.asarray(s_guess) / self.GRID_M).astype(int),
+                                   0), last)
+        idx = np.minimum(np.maximum(k0[:, None] + _window(half), 0), last)
         diff = self.points[idx] - pts[:, None, :]
         d2 = np.einsum('kwd,kwd->kw', diff, diff)
         best = idx[np.arange(len(pts)), np.argmin(d2, axis=1)]
         # refine on the segment around the best grid point
         t = self.tangents[best]
         along = np.einsum('kd,kd->k', pts - self.points[best], t)
-        s = np.clip(self.s[best] + along, 0.0, self.s[-1])
+        s = np.minimum(np.maximum(self.s[best] + along, 0.0), self.s[-1])
         c, t, k, f = self._at(s)
         n = self.normals(t)
         return s, np.einsum('kd,kd->k', pts - c, n), k, f, n
@@ -202,7 +207,7 @@ class Centreline:
                 u = r / (4.685 * scale)
                 robust = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
             w = w0 * robust
-            jac = self._jac[k] * (1.0 - f[:, :, None]) + self._jac[k + 1] * f[:, :, None]
+            jac = self._jac(k) * (1.0 - f[:, :, None]) + self._jac(k + 1) * f[:, :, None]
             jn = np.einsum('kmd,kd->km', jac, n)
             lhs = jn.T @ (w[:, None] * jn) + reg + tiny
             rhs = jn.T @ (w * r) - reg @ self.a
@@ -223,12 +228,40 @@ class Centreline:
 
 _LEFT = np.array([-1.0, 1.0])
 _GRIDS: dict = {}
+_WINDOWS: dict = {}
+
+
+def _window(half: int) -> np.ndarray:
+    """(1, 2 half + 1) offsets -half..half (kept: made once per size)."""
+    got = _WINDOWS.get(half)
+    if got is None:
+        got = _WINDOWS[half] = np.arange(-half, half + 1)[None, :]
+    return got
+
+
+def _hats(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each knot's hat function is non-zero, to sum the curve's Jacobian over those
+    grid steps only: (knots, m) grid rows and (knots, m) hat values (0 past the hat's
+    end), and the (grid + 1, knots) index into the knots' running sums, flattened
+    ((knots, m + 1); step 0 of each: the zero before a hat's first row), that gives the
+    Jacobian at each grid point."""
+    count, knots = basis.shape
+    nz = basis != 0.0
+    first = np.array([int(np.argmax(c)) if c.any() else count for c in nz.T])
+    last = np.array([count - int(np.argmax(c[::-1])) if c.any() else count for c in nz.T])
+    m = max(1, int(np.max(last - first)))
+    rows = np.minimum(first[:, None] + np.arange(m)[None, :], count - 1)
+    values = np.where(np.arange(m)[None, :] < (last - first)[:, None],
+                      basis[rows, np.arange(knots)[:, None]], 0.0)
+    gather = np.clip(np.arange(-1, count)[:, None] - first[None, :] + 1, 0, m)
+    return rows, values, np.arange(knots)[None, :] * (m + 1) + gather
 
 
 def _grid(length: float, knots: int, beyond: float
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The integration grid, the knots' hat functions on it and the second-difference
-    matrix of a curve's shape (the same for every frame: kept, read-only)."""
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple]:
+    """The integration grid, the knots' hat functions on it, the second-difference
+    matrix of a curve's shape and where the hats are non-zero (:func:`_hats`): the same
+    for every frame, kept, read-only."""
     key = (length, knots, beyond)
     got = _GRIDS.get(key)
     if got is not None:
@@ -250,8 +283,9 @@ def _grid(length: float, knots: int, beyond: float
     diff = np.zeros((knots - 1, knots + 1))
     for i in range(knots - 1):
         diff[i, i:i + 3] = (1.0, -2.0, 1.0)
-    out = (s, basis[:, 1:], diff[:, 1:])
-    for a in out:
+    hats = _hats(basis[:, 1:])
+    out = (s, basis[:, 1:], diff[:, 1:], hats)
+    for a in (*out[:3], *hats):
         a.flags.writeable = False
     if len(_GRIDS) > 16:
         _GRIDS.clear()
