@@ -449,7 +449,18 @@ class PixelScale:
     def width_px(self, length_m: float, x: float, y: float, tx: float, ty: float) -> float:
         """How wide a band ``length_m`` wide in the plane looks at pixel (x, y) across the
         image direction (tx, ty) it runs along [px]."""
-        a, b, c, d = self.jacobian(x, y)
+        # self.jacobian(x, y), written out: this runs once per cross profile
+        gx = min(max(x / self.step, 0.0), self.cols - 1.000001)
+        gy = min(max(y / self.step, 0.0), self.rows - 1.000001)
+        i, j = int(gy), int(gx)
+        fy, fx = gy - i, gx - j
+        ex, ey = 1 - fx, 1 - fy
+        r0, r1 = self._cells[i], self._cells[i + 1]
+        p0, q0, u0, w0 = r0[j], r0[j + 1], r1[j], r1[j + 1]
+        a = (p0[0] * ex + q0[0] * fx) * ey + (u0[0] * ex + w0[0] * fx) * fy
+        b = (p0[1] * ex + q0[1] * fx) * ey + (u0[1] * ex + w0[1] * fx) * fy
+        c = (p0[2] * ex + q0[2] * fx) * ey + (u0[2] * ex + w0[2] * fx) * fy
+        d = (p0[3] * ex + q0[3] * fx) * ey + (u0[3] * ex + w0[3] * fx) * fy
         # the band's direction and normal in the plane
         px_, pz = a * tx + b * ty, c * tx + d * ty
         norm = math.hypot(px_, pz)
