@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from camera_scenes import centreline_distance, model_shapes, setup
@@ -101,6 +102,22 @@ def test_bright_manipulator_on_dark_background():
     res = tracker.measure(renderer.render(shape))
     assert res.ok, res.reason
     assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.2e-3
+
+
+def test_grey_frames_are_tracked_like_colour_ones():
+    """A monochrome camera's 8-bit frames: the walks, the end check and the arc walks read
+    one channel (the end check once failed on them with an IndexError)."""
+    renderer, tracker = setup('none', 640, 480)
+    for i, deg in enumerate((-150, -60, 30, 120, 200)):
+        shape = ArcShape(np.radians(deg))
+        grey = cv2.cvtColor(renderer.render(shape, i), cv2.COLOR_BGR2GRAY)
+        res = tracker.measure(grey)
+        assert res.ok, f'{deg} deg: {res.reason}'
+        assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.2e-3, deg
+        for walk in tracker.arc_walks:
+            arc = tracker._from_trace(grey, walk.trace(grey, tracker.base_px,
+                                                       tracker.direction_px), confirm_tip=True)
+            assert not arc.ok or np.linalg.norm(arc.tip_m - shape.tip_position_m) < 0.2e-3
 
 
 # ----------------------------------------------------------------------------- occlusion

@@ -58,11 +58,11 @@ def check_end(image: np.ndarray, cal: PlaneCalibration, curve: Centreline, diame
         (px[..., 1] <= h - 1)
     v = cv2.remap(image, px[..., 0], px[..., 1], cv2.INTER_LINEAR,
                   borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    if v.ndim == 2:
-        v = v[:, :, None]
     k = max(1, int(round(1.5 / spacing_px)))          # smooth over about 1.5 px
     if k > 1:
         v = cv2.blur(v, (k, 1), borderType=cv2.BORDER_REPLICATE)
+    if v.ndim == 2:                                   # a grey frame: one channel
+        v = v[:, :, None]
     channels = v.shape[2]
     left, right = v[0], v[-1]
     ok_all = inside.all(axis=0)
