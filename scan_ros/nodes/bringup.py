@@ -1,4 +1,4 @@
-"""bringup: every scan_ros node in one process (multi-threaded executor).
+"""bringup: every scan_ros node in one process, each node spun by an executor of its own.
 
     bringup                                   # simulated rig, config/sim_rig.yaml, /scan
     bringup --params-file config/real_rig.yaml --namespace scan2
@@ -12,6 +12,17 @@ lets every node open its real device from its own section. Every node reads its 
 the same file. Ctrl-C, SIGTERM, SIGHUP (terminal closed) or any other signal that would end
 the process (:mod:`scan_ros.stop_signals`) aborts a run in progress (setpoints 0, cables
 released, torque off, recording closed), then each node's own shutdown path runs.
+
+Why an executor per node: rclpy's Python executors rebuild their wait set from every entity
+of every node they hold (subscriptions, timers, services, the parameter services, each
+publisher's and subscription's QoS event handlers: some 200 in this graph) on every wake,
+and every message delivered or timer fired wakes them. One executor for all the nodes spent
+half a core on that alone, idle, and handed the camera's frames out late; each node on its
+own executor (its own spin thread) pays only for its own entities. Every node but
+experiment_node has its callbacks in its default (mutually exclusive) group, so a
+single-threaded executor runs them as the shared multi-threaded one did; experiment_node
+(reentrant groups: its run's service calls are answered while its data keeps arriving)
+keeps a multi-threaded one (``threads``).
 
 ``--processes`` starts the graph of :mod:`scan_ros.graph` (the launch files' table) as
 separate OS processes instead (default file config/virtual_bench.yaml, ``rig:
@@ -34,6 +45,10 @@ from scan_ros.graph import NODE_NAMES as NODES
 from scan_ros.stop_signals import StopSignals, say
 
 RIGS = ('sim', 'virtual_bench', 'hardware')
+# nodes whose callback groups let callbacks run in parallel: a multi-threaded executor
+MULTI_THREADED_NODES = ('experiment_node',)
+# a background spin thread wakes this often without work (stopping wakes it at once) [s]
+BACKGROUND_POLL_S = 1.0
 
 
 @dataclass
@@ -45,7 +60,9 @@ class BringupConfig:
                        'its own process (bringup --processes); hardware: each node opens the '
                        'real device of its section', choices=RIGS, read_only=True)
     nodes: list = setting(list(NODES), 'nodes to start (a subset of the default list)')
-    threads: int = setting(6, 'threads of the multi-threaded executor', low=2, high=64)
+    threads: int = setting(6, "threads of experiment_node's multi-threaded executor (every "
+                           'other node has a single-threaded executor of its own)', low=2,
+                           high=64)
 
 
 def load_bringup_config(path: str | os.PathLike) -> BringupConfig:
@@ -79,7 +96,6 @@ class Bringup:
                  sim_overrides: dict[str, Any] | None = None, context: Any = None) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import MultiThreadedExecutor
 
         self.params_file = Path(params_file) if params_file else config_path('sim_rig.yaml')
         if not self.params_file.is_file():
@@ -98,7 +114,8 @@ class Bringup:
         self._own_context = context is None
         self.context = context or Context()
         self._overrides = overrides or {}
-        self._thread: Any = None     # runner.SpinThread after start()
+        self.executors: dict[str, Any] = {}     # node name -> its executor
+        self._threads: list[Any] = []          # runner.SpinThread of each, after start()
         self._shut = False
         if self._own_context:
             args = ['--ros-args', '--params-file', str(self.params_file), *(ros_args or [])]
@@ -108,10 +125,7 @@ class Bringup:
             if self.config.rig == 'sim':
                 self._make_rig(sim_overrides)
             self._make_nodes()
-            self.executor = MultiThreadedExecutor(num_threads=self.config.threads,
-                                                  context=self.context)
-            for node in self.nodes.values():
-                self.executor.add_node(node)
+            self._make_executors()
         except BaseException:
             self.shutdown()
             raise
@@ -178,26 +192,43 @@ class Bringup:
             from scan_ros.nodes.sim_rig_node import SimRigNode  # the rig's sim/tip_wrench
             self.nodes['sim_rig_node'] = SimRigNode(self.rig, **self._kwargs('sim_rig_node'))
 
+    def _make_executors(self) -> None:
+        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+        for name, node in self.nodes.items():
+            if name in MULTI_THREADED_NODES:
+                executor = MultiThreadedExecutor(num_threads=self.config.threads,
+                                                 context=self.context)
+            else:
+                executor = SingleThreadedExecutor(context=self.context)
+            executor.add_node(node)
+            self.executors[name] = executor
+
     @property
     def experiment(self):
         return self.nodes.get('experiment_node')
 
     # -- running ------------------------------------------------------------------------------
     def start(self) -> None:
-        """Spin the executor in a background thread (for callers that keep the main one)."""
+        """Spin every node's executor in a background thread of its own."""
         from scan_ros.nodes.runner import SpinThread
-        self._thread = SpinThread(self.executor, name='bringup').start()
+        if self._threads:
+            return
+        self._threads = [SpinThread(executor, name=f'spin-{name}', poll_s=BACKGROUND_POLL_S)
+                         .start() for name, executor in self.executors.items()]
+
+    def spinning(self) -> bool:
+        return bool(self._threads) and all(t.is_alive() for t in self._threads)
 
     def spin(self) -> None:
-        """Spin in this thread until a stop signal (KeyboardInterrupt) or the context shuts
-        down; returns to Python often, so a signal's handler runs at once."""
-        from rclpy.executors import ExternalShutdownException
-
-        from scan_ros.nodes.runner import spin
-        try:
-            spin(self.executor)
-        except ExternalShutdownException:
-            pass
+        """Spin until a stop signal (KeyboardInterrupt), the context shuts down or a callback
+        fails (raised here); this thread wakes often, so a signal's handler runs at once."""
+        from scan_ros.nodes.runner import SIGNAL_POLL_S
+        self.start()
+        while self.context.ok() and self.spinning():
+            time.sleep(SIGNAL_POLL_S)
+        for thread in self._threads:
+            if thread.error is not None:
+                raise thread.error
 
     def shutdown(self) -> None:
         """Abort a run, stop spinning, run every node's own safe shutdown (idempotent)."""
@@ -205,17 +236,18 @@ class Bringup:
             return
         self._shut = True
         import rclpy
-        executor = getattr(self, 'executor', None)
         exp = self.experiment
         if exp is not None and exp.running:
-            if self._thread is not None and self._thread.is_alive():
-                exp.shutdown(None)          # the background executor serves its calls
-            else:
-                exp.shutdown(executor)
-        if self._thread is not None:
-            self._thread.stop()
-        if executor is not None:
-            from scan_ros.nodes.runner import stop_executor
+            if not self.spinning():          # the safe stop's calls need every node served
+                self._stop_threads()
+                try:
+                    self.start()
+                except Exception as exc:  # noqa: BLE001 - the context is gone: no calls
+                    print(f'bringup: cannot spin for the safe stop: {exc}', file=sys.stderr)
+            exp.shutdown(None)
+        self._stop_threads()
+        from scan_ros.nodes.runner import stop_executor
+        for executor in self.executors.values():
             for exc in stop_executor(executor):
                 print(f'bringup: a callback failed while stopping: {type(exc).__name__}: '
                       f'{exc}', file=sys.stderr)
@@ -237,6 +269,12 @@ class Bringup:
             set_shared_rig(None)
         if self._own_context:
             rclpy.try_shutdown(context=self.context)
+
+
+    def _stop_threads(self) -> None:
+        for thread in self._threads:
+            thread.stop()
+        self._threads = []
 
 
 def _no_signal_handlers():

@@ -62,8 +62,11 @@ class SpinThread:
     ``executor.spin``, it stops without shutting the executor down, so
     :func:`stop_executor` can then wait for the callbacks it handed out)."""
 
-    def __init__(self, executor: Executor, name: str = 'spin') -> None:
+    def __init__(self, executor: Executor, name: str = 'spin',
+                 poll_s: float = SIGNAL_POLL_S) -> None:
         self.executor = executor
+        self.poll_s = poll_s      # a wait with no work returns this often (stop() wakes it)
+        self.error: BaseException | None = None     # what a callback raised: the end
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
@@ -74,9 +77,12 @@ class SpinThread:
     def _run(self) -> None:
         try:
             while not self._stop.is_set() and self.executor.context.ok():
-                self.executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+                self.executor.spin_once(timeout_sec=self.poll_s)
         except (ShutdownException, ExternalShutdownException):
             pass
+        except BaseException as exc:
+            self.error = exc
+            raise
 
     def is_alive(self) -> bool:
         return self._thread.is_alive()
