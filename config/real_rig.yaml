@@ -60,7 +60,7 @@
 bringup:
   ros__parameters:
     rig: hardware
-    threads: 6
+    threads: 1                  # experiment_node's executor (see bringup)
 
 /**/experiment_node:
   ros__parameters:

@@ -75,7 +75,7 @@ virtual_bench:
 bringup:
   ros__parameters:
     rig: sim
-    threads: 6
+    threads: 1                  # experiment_node's executor (see bringup)
 
 /**/experiment_node:
   ros__parameters:

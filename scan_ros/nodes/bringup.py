@@ -16,13 +16,14 @@ released, torque off, recording closed), then each node's own shutdown path runs
 Why an executor per node: rclpy's Python executors rebuild their wait set from every entity
 of every node they hold (subscriptions, timers, services, the parameter services, each
 publisher's and subscription's QoS event handlers: some 200 in this graph) on every wake,
-and every message delivered or timer fired wakes them. One executor for all the nodes spent
-half a core on that alone, idle, and handed the camera's frames out late; each node on its
-own executor (its own spin thread) pays only for its own entities. Every node but
-experiment_node has its callbacks in its default (mutually exclusive) group, so a
-single-threaded executor runs them as the shared multi-threaded one did; experiment_node
-(reentrant groups: its run's service calls are answered while its data keeps arriving)
-keeps a multi-threaded one (``threads``).
+and every message delivered or timer fired wakes them. One multi-threaded executor for all
+the nodes spent half a core on that alone, idle, and handed the camera's frames out late;
+each node on a single-threaded executor of its own (its own spin thread) pays only for its
+own entities, and a callback runs in the thread that woke for it (a multi-threaded executor
+also wakes once more per callback, when its worker hands the entity back). Every node's
+callbacks are short and none waits for another's (experiment_node's service calls are made
+and waited for in its run's own thread), so no node needs parallel callbacks; ``threads``
+> 1 gives experiment_node a multi-threaded executor all the same.
 
 ``--processes`` starts the graph of :mod:`scan_ros.graph` (the launch files' table) as
 separate OS processes instead (default file config/virtual_bench.yaml, ``rig:
@@ -45,8 +46,9 @@ from scan_ros.graph import NODE_NAMES as NODES
 from scan_ros.stop_signals import StopSignals, say
 
 RIGS = ('sim', 'virtual_bench', 'hardware')
-# nodes whose callback groups let callbacks run in parallel: a multi-threaded executor
-MULTI_THREADED_NODES = ('experiment_node',)
+# the node that gets a multi-threaded executor when ``threads`` > 1 (its callback groups
+# are reentrant)
+MULTI_THREADED_NODE = 'experiment_node'
 # a background spin thread wakes this often without work (stopping wakes it at once) [s]
 BACKGROUND_POLL_S = 1.0
 
@@ -60,9 +62,9 @@ class BringupConfig:
                        'its own process (bringup --processes); hardware: each node opens the '
                        'real device of its section', choices=RIGS, read_only=True)
     nodes: list = setting(list(NODES), 'nodes to start (a subset of the default list)')
-    threads: int = setting(6, "threads of experiment_node's multi-threaded executor (every "
-                           'other node has a single-threaded executor of its own)', low=2,
-                           high=64)
+    threads: int = setting(1, "threads of experiment_node's executor (1: single-threaded, the "
+                           'cheapest; every other node has a single-threaded executor of its '
+                           'own)', low=1, high=64)
 
 
 def load_bringup_config(path: str | os.PathLike) -> BringupConfig:
@@ -195,7 +197,7 @@ class Bringup:
     def _make_executors(self) -> None:
         from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
         for name, node in self.nodes.items():
-            if name in MULTI_THREADED_NODES:
+            if name == MULTI_THREADED_NODE and self.config.threads > 1:
                 executor = MultiThreadedExecutor(num_threads=self.config.threads,
                                                  context=self.context)
             else:
