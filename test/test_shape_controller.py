@@ -232,3 +232,60 @@ def test_a_stream_of_goals_is_tracked(nominal_map):
     loop.run(2.5, stream)
     assert c.ref.stream
     assert math.degrees(math.sqrt(np.mean(np.square(errors)))) < 2.0
+
+
+def test_a_stream_delivered_in_bunches_keeps_its_rate():
+    """Goals of a 0.3 rad/s ramp made at 20 Hz but delivered in bunches (a busy PC: two or
+    three a fraction of a millisecond apart every 0.15 s): the measured rate stays the
+    stream's, so the extrapolation and the lead do not jump."""
+    from scan_ros.control.shape_reference import Reference
+    cfg = ShapeControllerConfig()
+    ref = Reference(cfg)
+    ref.step(0.5, 0.0)
+    rates, leads = [], []
+    for burst in range(40):
+        arrival = 1.0 + 0.15 * burst
+        for i in range(3):
+            made = 1.0 + 0.05 * (3 * burst + i)
+            ref.follow(0.5 + 0.3 * (made - 1.0), arrival + 2e-4 * i)
+            ref.advance(arrival + 2e-4 * i, 2e-4)
+            rates.append(ref.rate)
+            leads.append(ref.lead)
+    assert ref.stream
+    assert max(abs(r) for r in rates[3:]) < 2 * 0.3       # unfiltered: ~1000 rad/s
+    assert max(abs(v) for v in leads[3:]) < 2 * 0.3 * (cfg.lead_s + 0.15)
+
+
+def test_a_bunched_stream_is_followed_as_a_regular_one(nominal_map):
+    """The tip_targets sinusoid on a busy PC: from rest at -90 deg, goals -90 cos(2 pi
+    0.05 t) made at 20 Hz arrive in bunches every 0.12 s (fractions of a millisecond
+    apart). The bending follows them as it follows the same goals delivered on time; a
+    rate measured over the bunch's sub-millisecond gaps threw the command tens of
+    degrees off."""
+    def goal_at(t: float) -> float:
+        return -90 * DEG * math.cos(2 * math.pi * 0.05 * t)
+
+    def run(bunch: int) -> list[float]:
+        loop = make_loop(nominal_map)
+        c = loop.controller
+        loop.goal_angle(-90 * DEG)
+        loop.run(8.0)
+        t0, made, cycles, angles = loop.clock(), [0.0], [0], []
+
+        def deliver(now: float) -> None:
+            cycles[0] += 1
+            if cycles[0] % bunch == 0:
+                i = 0
+                while made[0] <= now - t0:
+                    c.set_goal_angle(goal_at(made[0]), now + 1e-4 * i)
+                    made[0] += 0.05
+                    i += 1
+            angles.append(true_angle(loop))
+
+        loop.run(4.0, deliver)
+        assert c.ref.stream
+        return angles
+
+    regular, bunched = run(1), run(3)
+    n = min(len(regular), len(bunched))
+    assert math.degrees(np.max(np.abs(np.subtract(regular[:n], bunched[:n])))) < 3.0

@@ -158,6 +158,10 @@ class ShapeControllerConfig:
     step_threshold_rad: float = setting(
         0.05, 'a goal change at least this large is a step (a ramp with a one-sided '
         'approach); smaller ones in quick succession are a stream [rad]', low=1e-4, high=1.0)
+    stream_rate_window_s: float = setting(
+        0.1, "a stream's rate is measured over goals at least this far apart in arrival time "
+        '(a busy PC delivers goals bunched: two a millisecond apart would give a rate many '
+        "times the stream's) [s]", low=0.0, high=2.0)
     stream_timeout_s: float = setting(
         0.5, 'a goal this long after the previous one starts afresh (no stream) [s]',
         low=0.01, high=10.0)

@@ -40,6 +40,7 @@ class Reference:
         self.rate = 0.0                  # a stream's rate [rad/s]
         self.accel = 0.0                 # ... and its change [rad/s^2]
         self.period = 0.0                # ... and the time between its goals [s]
+        self._rate_from = (0.0, -math.inf)   # (goal, arrival) the rate is measured from
         self.side = 0.0                  # +1: cable a is the agonist, -1: cable b
         self.branch = LOADING
         self.reversed_at = -math.inf     # when the branch last reversed
@@ -68,16 +69,27 @@ class Reference:
         self.waypoints.append(self.target)
 
     def follow(self, goal: float, now: float) -> None:
-        """The next goal of a stream."""
+        """The next goal of a stream.
+
+        The rate is measured over goals at least ``stream_rate_window_s`` apart in arrival
+        time: a busy PC delivers a stream's goals bunched (two a millisecond apart after a
+        gap), and the change between those two over that millisecond would be a rate many
+        times the stream's, extrapolated and led on (a jump of the command)."""
         dt = now - self.goal_time
-        if dt > 0:
-            rate = (goal - self.goal) / dt
-            if self.stream:
-                self.accel += 0.3 * ((rate - self.rate) / dt - self.accel)
-                self.period = 0.5 * (self.period + dt)
-            else:
+        if not self.stream:
+            self._rate_from = (self.goal, self.goal_time)
+            if dt > 0:
                 self.accel, self.period = 0.0, dt
+        elif dt > 0:
+            self.period = 0.5 * (self.period + dt)
+        from_goal, from_time = self._rate_from
+        span = now - from_time
+        if span > 0 and span >= self.cfg.stream_rate_window_s:
+            rate = (goal - from_goal) / span
+            if self.stream:
+                self.accel += 0.3 * ((rate - self.rate) / span - self.accel)
             self.rate = rate
+            self._rate_from = (goal, now)
         self.stream = True
         self.waypoints.clear()
         self.goal, self.goal_time = goal, now
