@@ -85,7 +85,6 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
     model file's E and 0.10 for free bending, to the file's x0.9 and x1.5 for tip_targets.
     """
     from scan_ros.experiments.report import make_report
-    from scan_ros.graph import NODE_NAMES
     from scan_ros.nodes.bringup import Bringup
 
     t0 = time.monotonic()
@@ -116,9 +115,6 @@ def run_demo(output: str | Path, *, cycles: int = 3, max_tension_n: float = 4.0,
     for name, values in (node_overrides or {}).items():
         overrides.setdefault(name, {}).update(values)
     overrides['experiment_node'] = exp_params
-    if protocol == FREE_BENDING:        # no shape controller: its cycle would only take CPU
-        overrides['bringup'] = {'nodes': [n for n in NODE_NAMES
-                                          if n != 'shape_controller_node']}
     # the nodes' own INFO lines would drown the demo's progress: warnings and errors only
     bringup = Bringup(namespace=namespace, ros_args=['--log-level', log_level],
                       overrides=overrides, sim_overrides=sim)
