@@ -289,3 +289,22 @@ def test_a_bunched_stream_is_followed_as_a_regular_one(nominal_map):
     regular, bunched = run(1), run(3)
     n = min(len(regular), len(bunched))
     assert math.degrees(np.max(np.abs(np.subtract(regular[:n], bunched[:n])))) < 3.0
+
+
+def test_a_stream_toward_straight_takes_up_the_antagonist_before_it_crosses(nominal_map):
+    """Unbending from -90 deg leaves cable a slack; within take_up_rad of straight it is
+    held taut, so by the time the reference crosses straight it already pulls."""
+    loop = make_loop(nominal_map)
+    c = loop.controller
+    loop.goal_angle(-90 * DEG)
+    loop.run(8.0)
+    t0 = loop.clock()
+    at_crossing: list[float] = []
+
+    def stream(now: float) -> None:
+        c.set_goal_angle(-90 * DEG * math.cos(2 * math.pi * 0.05 * (now - t0)), now)
+        if not at_crossing and c.ref.angle >= 0.0:
+            at_crossing.append(loop.rig.tensions_n()['cable_a'])
+
+    loop.run(6.0, stream)
+    assert at_crossing and at_crossing[0] > 0.5 * c.config.take_up_n
