@@ -98,9 +98,7 @@ class ShapeControllerConfig:
         'slack cable in by at most (setpoint + max_overshoot_n) / stiffness per tension '
         'reading: a low setpoint takes up slack slowly) [N]', low=0.0, high=1.0)
     take_up_rad: float = setting(
-        1.0, 'see take_up_n (from 57 deg: the slack an unbending leaves on the antagonist is '
-        'reeled in before the crossing even when the tension readings come late) [rad]',
-        low=0.0, high=1.0)
+        0.6, 'see take_up_n [rad]', low=0.0, high=1.0)
     max_antagonist_excess_n: float = setting(
         0.3, "the agonist's setpoint follows the antagonist's measured tension off its own "
         'setpoint, up to this either way (0: off) [N]', low=0.0, high=2.0)
