@@ -220,8 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--step', type=float, default=0.5, help='tension step [N]')
     parser.add_argument('--true-modulus-gpa', type=float, default=None,
                         help="the simulated manipulator's Young's modulus [GPa] (default: "
-                             f"{TRUE_MODULUS_FRACTION:.0%} of the model file's; tip_targets: "
-                             f"{TIP_TARGETS_TRUTH['youngs_modulus']:.0%})")
+                             f"{100 * TRUE_MODULUS_FRACTION:.0f} %% of the model file's; "
+                             f"tip_targets: {100 * TIP_TARGETS_TRUTH['youngs_modulus']:.0f} %%)")
     parser.add_argument('--true-friction', type=float, default=None,
                         help="the simulated manipulator's knot friction (default: 0.10; "
                         'tip_targets: the model file\'s x1.5)')

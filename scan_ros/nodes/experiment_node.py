@@ -49,7 +49,14 @@ from scan_ros.experiments.tip_targets import TipTargetsRunner
 from scan_ros.nodes import diagnostics as diag
 from scan_ros.nodes.experiment_io import Latest, RosRigIO, now_s, sample_time_s
 from scan_ros.nodes.parameters import declare_config, validate_changes
-from scan_ros.nodes.runner import one_line, report_signal, spin, stop_executor
+from scan_ros.nodes.runner import (
+    asks_for_help,
+    node_usage,
+    one_line,
+    report_signal,
+    spin,
+    stop_executor,
+)
 from scan_ros.nodes.shape_io import ShapeLinks, ShapeRosRigIO
 from scan_ros.recording import write_run_info
 from scan_ros.stop_signals import StopSignals, say
@@ -376,6 +383,9 @@ def main(args: list[str] | None = None) -> int:
     """Like scan_ros.nodes.runner.run_node (the same stop signals), but with a multi-threaded
     executor and the context kept up after a signal, so the run's safe stop can publish the
     zero setpoints and call servo/release and torque off."""
+    if asks_for_help(args):
+        print(node_usage('experiment_node'))
+        return 0
     try:
         with StopSignals() as signals:
             return _main(args, signals)

@@ -12,6 +12,7 @@ rclpy's own signal handlers off: spinning stops, the node shuts down safely, exi
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -130,9 +131,29 @@ def report_signal(program: str, signals: StopSignals) -> None:
         say(f'{program}: {name}: shutting down safely')
 
 
+def asks_for_help(args: list[str] | None) -> bool:
+    """True if ``-h``/``--help`` is among the arguments before ``--ros-args``."""
+    argv = list(sys.argv[1:] if args is None else args)
+    if '--ros-args' in argv:
+        argv = argv[:argv.index('--ros-args')]
+    return '-h' in argv or '--help' in argv
+
+
+def node_usage(program: str) -> str:
+    """What ``<node> --help`` prints: ROS nodes take their settings as ROS parameters."""
+    return (f'usage: {program} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] '
+            '[-r __ns:=/NAMESPACE]]\n'
+            f'{program}: a scan_ros node (ros2 run scan_ros {program}). Its parameters, '
+            'topics and services are listed in docs/interfaces.md; config/sim_rig.yaml and '
+            'config/real_rig.yaml are parameter files for it.')
+
+
 def run_node(program: str, factory: Callable[..., Node], args: list[str] | None = None,
              context=None) -> int:
     """Build the node with ``factory(context=...)``, spin it, clean up on every exit path."""
+    if asks_for_help(args):
+        print(node_usage(program))
+        return 0
     try:
         with StopSignals() as signals:
             return _run(program, factory, args, context, signals)
