@@ -57,18 +57,20 @@ def _d2(a: list, b: list) -> float:
 
 
 def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n: int,
-               lines: int, half: float, along: float, ds: float, line_gap: float
-               ) -> tuple[np.ndarray, int, int]:
+               lines: int, half: float, along: float, ds: float, line_gap: float,
+               mean: bool = False) -> tuple[np.ndarray, int, int]:
     """A strip of ``lines`` parallel lines of ``n`` samples across direction (dx, dy),
-    centred on (cx, cy), ``2 half`` long and ``2 along`` wide [px]: the (n, C) sums of the
-    lines' colours and the index range [k0, k1) of samples whose lines all lie inside the
-    image (one warpAffine reads the whole strip)."""
+    centred on (cx, cy), ``2 half`` long and ``2 along`` wide [px]: the (n, C) float32
+    sums (``mean``: means) of the lines' colours and the index range [k0, k1) of samples
+    whose lines all lie inside the image (one warpAffine reads the whole strip)."""
     # strip sample (k, l) -> image point
     ox, oy = cx + half * dy - along * dx, cy - half * dx - along * dy
     m = np.array([[-dy * ds, dx * line_gap, ox], [dx * ds, dy * line_gap, oy]], np.float64)
     raw = cv2.warpAffine(image, m, (n, lines), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                          borderMode=cv2.BORDER_REPLICATE)
-    v = cv2.reduce(raw.reshape(lines, -1), 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).reshape(n, -1)
+    # (REDUCE_AVG gives the float32 sum times float32(1 / lines), bit for bit)
+    v = cv2.reduce(raw.reshape(lines, -1), 0, cv2.REDUCE_AVG if mean else cv2.REDUCE_SUM,
+                   dtype=cv2.CV_32F).reshape(n, -1)
     h, w = image.shape[:2]
     # the strip's corners (plain floats: cheaper than testing every sample)
     ux, uy = -dy * 2 * half, dx * 2 * half
@@ -171,9 +173,8 @@ class CrossProfiler:
                ) -> tuple[np.ndarray, int, int]:
         """Profile across direction (dx, dy) at (cx, cy): (n, C) mean colours of the lines
         and the index range [k0, k1) of samples whose lines all lie inside the image."""
-        v, k0, k1 = read_strip(image, cx, cy, dx, dy, self.n, self.LINES, self.half,
-                               self._along, self.ds, self._line_gap)
-        return v * (1.0 / self.LINES), k0, k1
+        return read_strip(image, cx, cy, dx, dy, self.n, self.LINES, self.half,
+                          self._along, self.ds, self._line_gap, mean=True)
 
     # --- edges --------------------------------------------------------------------------
     def steps(self, v: np.ndarray) -> np.ndarray:
@@ -194,14 +195,16 @@ class CrossProfiler:
         d = size[lo - 1:hi + 1]
         rise = d[1:] >= d[:-1]          # rise[i]: d[i + 1] at least d[i] (sizes are finite)
         peak = rise[:-1] & ~rise[1:] & (d[1:-1] >= self.WEAK_EDGE * self.min_contrast)
-        found = lo + np.nonzero(peak)[0]
+        found = np.flatnonzero(peak)    # peak i is sample lo + i
         if len(found) > self.PEAKS:
-            found = np.sort(found[np.argsort(size[found])[-self.PEAKS:]])
-        sq = size.tolist()
+            found = np.sort(found[np.argsort(d[found + 1])[-self.PEAKS:]])
+        # the few numbers read as Python floats (a memoryview converts only those)
+        sq = memoryview(d)
         pos, sizes = [], []
         ds, half = self.ds, self.half
-        for k in found.tolist():
-            a, b, c = sq[k - 1], sq[k], sq[k + 1]
+        for i in found.tolist():
+            k = lo + i
+            a, b, c = sq[i], sq[i + 1], sq[i + 2]
             den = a - 2.0 * b + c
             frac = 0.5 * (a - c) / den if den < 0 else 0.0
             pos.append((k + (-0.5 if frac < -0.5 else (0.5 if frac > 0.5 else frac))) * ds
@@ -220,12 +223,17 @@ class CrossProfiler:
         pos, sizes = self.edges(size, k0, k1)
         if not pos and look is None:
             return None
-        ch = v.shape[1]
-        # cumulative sums (one flat list: cheaper to make than a list of rows)
-        cs = [0.0] * ch + v.astype(np.float64).cumsum(axis=0).ravel().tolist()
+        n, ch = v.shape
+        # cumulative sums from a zero row on, flat; a memoryview reads the few numbers a
+        # box needs as Python floats (converting all of them to a list costs more)
+        acc = np.empty((n + 1, ch))
+        acc[0] = 0.0
+        np.cumsum(v, axis=0, dtype=np.float64, out=acc[1:])
+        cs = memoryview(acc.ravel())
         inv, half = 1.0 / self.ds, self.half
 
         def box(a_px: float, b_px: float) -> list | None:
+            """Mean colour over the samples from a_px to b_px [px] (inside [k0, k1))."""
             a = int((a_px + half) * inv + 0.5)
             b = int((b_px + half) * inv + 0.5)
             a = k0 if a < k0 else (k1 if a > k1 else a)
@@ -234,7 +242,10 @@ class CrossProfiler:
                 return None
             s = 1.0 / (b - a)
             a, b = a * ch, b * ch
-            return [(y - x) * s for x, y in zip(cs[a:a + ch], cs[b:b + ch], strict=True)]
+            if ch == 3:
+                return [(cs[b] - cs[a]) * s, (cs[b + 1] - cs[a + 1]) * s,
+                        (cs[b + 2] - cs[a + 2]) * s]
+            return [(cs[b + i] - cs[a + i]) * s for i in range(ch)]
 
         w = float(width_px)
         best = self._pairs(box, pos, sizes, w, reach_px, look) if len(pos) > 1 else None
