@@ -55,6 +55,15 @@ def _d2(a: list, b: list) -> float:
     return x * x
 
 
+def _mix(a: list, b: list, rate: float) -> list:
+    """``a`` moved by ``rate`` towards ``b`` (colours of 1 or 3 channels; once per profile,
+    three colours written out)."""
+    keep = 1.0 - rate
+    if len(a) == 3 and len(b) == 3:
+        return [keep * a[0] + rate * b[0], keep * a[1] + rate * b[1],
+                keep * a[2] + rate * b[2]]
+    return [keep * x + rate * y for x, y in zip(a, b, strict=True)]
+
 
 def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n: int,
                lines: int, half: float, along: float, ds: float, line_gap: float,
@@ -90,7 +99,7 @@ def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n:
         return v, 0, 0
     return v, int(idx[0]), int(idx[-1]) + 1
 
-@dataclass
+@dataclass(slots=True)
 class TubeLook:
     """Running colours of the tube (inside) and of what lies left and right of it."""
 
@@ -105,17 +114,15 @@ class TubeLook:
 
     def blend(self, hit: ProfileHit, rate: float) -> None:
         """Move the running colours towards a profile's (not the inside if it is painted)."""
-        keep = 1.0 - rate
         if not hit.painted:
-            self.inside = [keep * a + rate * b
-                           for a, b in zip(self.inside, hit.inside, strict=True)]
-        self.left = [keep * a + rate * b for a, b in zip(self.left, hit.left, strict=True)]
-        self.right = [keep * a + rate * b for a, b in zip(self.right, hit.right, strict=True)]
+            self.inside = _mix(self.inside, hit.inside, rate)
+        self.left = _mix(self.left, hit.left, rate)
+        self.right = _mix(self.right, hit.right, rate)
         self.contrast = math.sqrt(max(_d2(self.inside, self.left),
                                       _d2(self.inside, self.right)))
 
 
-@dataclass
+@dataclass(slots=True)
 class ProfileHit:
     """The tube in one cross profile (pixels across the profile, colours 0-255)."""
 
@@ -183,7 +190,9 @@ class CrossProfiler:
         step = cv2.filter2D(v, -1, self._kernel, borderType=cv2.BORDER_REPLICATE)
         if step.ndim == 1:
             step = step[:, None]
-        return np.sqrt(np.einsum('ij,ij->i', step, step) * (1.0 / step.shape[1]))
+        size = np.einsum('ij,ij->i', step, step)
+        size *= 1.0 / step.shape[1]             # in place: the same float32 arithmetic
+        return np.sqrt(size, out=size)
 
     def edges(self, size: np.ndarray, k0: int, k1: int) -> tuple[list, list]:
         """The strongest peaks of the step size above the weak-edge floor, in increasing
@@ -228,7 +237,7 @@ class CrossProfiler:
         # box needs as Python floats (converting all of them to a list costs more)
         acc = np.empty((n + 1, ch))
         acc[0] = 0.0
-        np.cumsum(v, axis=0, dtype=np.float64, out=acc[1:])
+        v.cumsum(axis=0, dtype=np.float64, out=acc[1:])
         cs = memoryview(acc.ravel())
         inv, half = 1.0 / self.ds, self.half
 
