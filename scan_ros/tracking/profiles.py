@@ -233,12 +233,11 @@ class CrossProfiler:
         if not pos and look is None:
             return None
         n, ch = v.shape
-        # cumulative sums from a zero row on, flat; a memoryview reads the few numbers a
-        # box needs as Python floats (converting all of them to a list costs more)
-        acc = np.empty((n + 1, ch))
-        acc[0] = 0.0
-        v.cumsum(axis=0, dtype=np.float64, out=acc[1:])
-        cs = memoryview(acc.ravel())
+        # cumulative sums along the profile from a zero row on, in float64: cv2.integral of
+        # the profile as one image row (the same sequential sums as numpy's cumsum, zero
+        # row included, in a third of the time); a memoryview reads the few numbers a box
+        # needs as Python floats (converting all of them to a list costs more)
+        cs = memoryview(cv2.integral(v.reshape(1, n, ch), sdepth=cv2.CV_64F)[1].ravel())
         inv, half = 1.0 / self.ds, self.half
 
         def box(a_px: float, b_px: float) -> list | None:
