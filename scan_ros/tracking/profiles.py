@@ -203,8 +203,11 @@ class CrossProfiler:
             return [], []
         d = size[lo - 1:hi + 1]
         rise = d[1:] >= d[:-1]          # rise[i]: d[i + 1] at least d[i] (sizes are finite)
-        peak = rise[:-1] & ~rise[1:] & (d[1:-1] >= self.WEAK_EDGE * self.min_contrast)
-        found = np.flatnonzero(peak)    # peak i is sample lo + i
+        # rising into i + 1 and not out of it (True > False), high enough; peak i is sample
+        # lo + i (ndarray methods: no numpy function wrappers)
+        peak = np.greater(rise[:-1], rise[1:])
+        peak &= d[1:-1] >= self.WEAK_EDGE * self.min_contrast
+        found = peak.nonzero()[0]
         if len(found) > self.PEAKS:
             found = np.sort(found[np.argsort(d[found + 1])[-self.PEAKS:]])
         # the few numbers read as Python floats (a memoryview converts only those)
