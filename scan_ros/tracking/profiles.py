@@ -168,7 +168,8 @@ class CrossProfiler:
         self._line_gap = 2.0 * self._along / (self.LINES - 1)
         # box half-width of the step detector, in samples
         self.h = h = int(max(1, round(0.15 * d / self.ds)))
-        self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[:, None] / h
+        # (a row: the profile is filtered as one image row, see steps)
+        self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[None, :] / h
 
     @property
     def along_half(self) -> float:
@@ -187,9 +188,11 @@ class CrossProfiler:
     def steps(self, v: np.ndarray) -> np.ndarray:
         """Box-difference step sizes (n,) of a profile (n, C) in grey levels (RMS over the
         channels; meaningful for h <= index < n - h)."""
-        step = cv2.filter2D(v, -1, self._kernel, borderType=cv2.BORDER_REPLICATE)
-        if step.ndim == 1:
-            step = step[:, None]
+        # filtered as one image row of n pixels, not a column of n rows: the same numbers,
+        # in less than half the time
+        n, ch = v.shape
+        step = cv2.filter2D(v.reshape(1, n, ch), -1, self._kernel,
+                            borderType=cv2.BORDER_REPLICATE).reshape(n, ch)
         size = np.einsum('ij,ij->i', step, step)
         size *= 1.0 / step.shape[1]             # in place: the same float32 arithmetic
         return np.sqrt(size, out=size)
