@@ -77,7 +77,8 @@ def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n:
     m = np.array([[-dy * ds, dx * line_gap, ox], [dx * ds, dy * line_gap, oy]], np.float64)
     raw = cv2.warpAffine(image, m, (n, lines), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                          borderMode=cv2.BORDER_REPLICATE)
-    # (REDUCE_AVG gives the float32 sum times float32(1 / lines), bit for bit)
+    # (REDUCE_AVG: the same numbers as the float32 sums times float32(1 / lines), checked
+    # for every sum of 7 lines of 8 bits, in one call)
     v = cv2.reduce(raw.reshape(lines, -1), 0, cv2.REDUCE_AVG if mean else cv2.REDUCE_SUM,
                    dtype=cv2.CV_32F).reshape(n, -1)
     h, w = image.shape[:2]
@@ -98,6 +99,7 @@ def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n:
     if len(idx) == 0:
         return v, 0, 0
     return v, int(idx[0]), int(idx[-1]) + 1
+
 
 @dataclass(slots=True)
 class TubeLook:
