@@ -55,20 +55,32 @@ def _d2(a: list, b: list) -> float:
     return x * x
 
 
+def _mix(a: list, b: list, rate: float) -> list:
+    """``a`` moved by ``rate`` towards ``b`` (colours of 1 or 3 channels; once per profile,
+    three colours written out)."""
+    keep = 1.0 - rate
+    if len(a) == 3 and len(b) == 3:
+        return [keep * a[0] + rate * b[0], keep * a[1] + rate * b[1],
+                keep * a[2] + rate * b[2]]
+    return [keep * x + rate * y for x, y in zip(a, b, strict=True)]
+
 
 def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n: int,
-               lines: int, half: float, along: float, ds: float, line_gap: float
-               ) -> tuple[np.ndarray, int, int]:
+               lines: int, half: float, along: float, ds: float, line_gap: float,
+               mean: bool = False) -> tuple[np.ndarray, int, int]:
     """A strip of ``lines`` parallel lines of ``n`` samples across direction (dx, dy),
-    centred on (cx, cy), ``2 half`` long and ``2 along`` wide [px]: the (n, C) sums of the
-    lines' colours and the index range [k0, k1) of samples whose lines all lie inside the
-    image (one warpAffine reads the whole strip)."""
+    centred on (cx, cy), ``2 half`` long and ``2 along`` wide [px]: the (n, C) float32
+    sums (``mean``: means) of the lines' colours and the index range [k0, k1) of samples
+    whose lines all lie inside the image (one warpAffine reads the whole strip)."""
     # strip sample (k, l) -> image point
     ox, oy = cx + half * dy - along * dx, cy - half * dx - along * dy
     m = np.array([[-dy * ds, dx * line_gap, ox], [dx * ds, dy * line_gap, oy]], np.float64)
     raw = cv2.warpAffine(image, m, (n, lines), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                          borderMode=cv2.BORDER_REPLICATE)
-    v = cv2.reduce(raw.reshape(lines, -1), 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).reshape(n, -1)
+    # (REDUCE_AVG: the same numbers as the float32 sums times float32(1 / lines), checked
+    # for every sum of 7 lines of 8 bits, in one call)
+    v = cv2.reduce(raw.reshape(lines, -1), 0, cv2.REDUCE_AVG if mean else cv2.REDUCE_SUM,
+                   dtype=cv2.CV_32F).reshape(n, -1)
     h, w = image.shape[:2]
     # the strip's corners (plain floats: cheaper than testing every sample)
     ux, uy = -dy * 2 * half, dx * 2 * half
@@ -88,7 +100,8 @@ def read_strip(image: np.ndarray, cx: float, cy: float, dx: float, dy: float, n:
         return v, 0, 0
     return v, int(idx[0]), int(idx[-1]) + 1
 
-@dataclass
+
+@dataclass(slots=True)
 class TubeLook:
     """Running colours of the tube (inside) and of what lies left and right of it."""
 
@@ -103,17 +116,15 @@ class TubeLook:
 
     def blend(self, hit: ProfileHit, rate: float) -> None:
         """Move the running colours towards a profile's (not the inside if it is painted)."""
-        keep = 1.0 - rate
         if not hit.painted:
-            self.inside = [keep * a + rate * b
-                           for a, b in zip(self.inside, hit.inside, strict=True)]
-        self.left = [keep * a + rate * b for a, b in zip(self.left, hit.left, strict=True)]
-        self.right = [keep * a + rate * b for a, b in zip(self.right, hit.right, strict=True)]
+            self.inside = _mix(self.inside, hit.inside, rate)
+        self.left = _mix(self.left, hit.left, rate)
+        self.right = _mix(self.right, hit.right, rate)
         self.contrast = math.sqrt(max(_d2(self.inside, self.left),
                                       _d2(self.inside, self.right)))
 
 
-@dataclass
+@dataclass(slots=True)
 class ProfileHit:
     """The tube in one cross profile (pixels across the profile, colours 0-255)."""
 
@@ -159,7 +170,8 @@ class CrossProfiler:
         self._line_gap = 2.0 * self._along / (self.LINES - 1)
         # box half-width of the step detector, in samples
         self.h = h = int(max(1, round(0.15 * d / self.ds)))
-        self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[:, None] / h
+        # (a row: the profile is filtered as one image row, see steps)
+        self._kernel = np.array([-1.0] * h + [0.0] + [1.0] * h, np.float32)[None, :] / h
 
     @property
     def along_half(self) -> float:
@@ -171,18 +183,21 @@ class CrossProfiler:
                ) -> tuple[np.ndarray, int, int]:
         """Profile across direction (dx, dy) at (cx, cy): (n, C) mean colours of the lines
         and the index range [k0, k1) of samples whose lines all lie inside the image."""
-        v, k0, k1 = read_strip(image, cx, cy, dx, dy, self.n, self.LINES, self.half,
-                               self._along, self.ds, self._line_gap)
-        return v * (1.0 / self.LINES), k0, k1
+        return read_strip(image, cx, cy, dx, dy, self.n, self.LINES, self.half,
+                          self._along, self.ds, self._line_gap, mean=True)
 
     # --- edges --------------------------------------------------------------------------
     def steps(self, v: np.ndarray) -> np.ndarray:
         """Box-difference step sizes (n,) of a profile (n, C) in grey levels (RMS over the
         channels; meaningful for h <= index < n - h)."""
-        step = cv2.filter2D(v, -1, self._kernel, borderType=cv2.BORDER_REPLICATE)
-        if step.ndim == 1:
-            step = step[:, None]
-        return np.sqrt(np.einsum('ij,ij->i', step, step) * (1.0 / step.shape[1]))
+        # filtered as one image row of n pixels, not a column of n rows: the same numbers,
+        # in less than half the time
+        n, ch = v.shape
+        step = cv2.filter2D(v.reshape(1, n, ch), -1, self._kernel,
+                            borderType=cv2.BORDER_REPLICATE).reshape(n, ch)
+        size = np.einsum('ij,ij->i', step, step)
+        size *= 1.0 / step.shape[1]             # in place: the same float32 arithmetic
+        return np.sqrt(size, out=size)
 
     def edges(self, size: np.ndarray, k0: int, k1: int) -> tuple[list, list]:
         """The strongest peaks of the step size above the weak-edge floor, in increasing
@@ -193,15 +208,20 @@ class CrossProfiler:
             return [], []
         d = size[lo - 1:hi + 1]
         rise = d[1:] >= d[:-1]          # rise[i]: d[i + 1] at least d[i] (sizes are finite)
-        peak = rise[:-1] & ~rise[1:] & (d[1:-1] >= self.WEAK_EDGE * self.min_contrast)
-        found = lo + np.nonzero(peak)[0]
+        # rising into i + 1 and not out of it (True > False), high enough; peak i is sample
+        # lo + i (ndarray methods: no numpy function wrappers)
+        peak = np.greater(rise[:-1], rise[1:])
+        peak &= d[1:-1] >= self.WEAK_EDGE * self.min_contrast
+        found = peak.nonzero()[0]
         if len(found) > self.PEAKS:
-            found = np.sort(found[np.argsort(size[found])[-self.PEAKS:]])
-        sq = size.tolist()
+            found = np.sort(found[np.argsort(d[found + 1])[-self.PEAKS:]])
+        # the few numbers read as Python floats (a memoryview converts only those)
+        sq = memoryview(d)
         pos, sizes = [], []
         ds, half = self.ds, self.half
-        for k in found.tolist():
-            a, b, c = sq[k - 1], sq[k], sq[k + 1]
+        for i in found.tolist():
+            k = lo + i
+            a, b, c = sq[i], sq[i + 1], sq[i + 2]
             den = a - 2.0 * b + c
             frac = 0.5 * (a - c) / den if den < 0 else 0.0
             pos.append((k + (-0.5 if frac < -0.5 else (0.5 if frac > 0.5 else frac))) * ds
@@ -220,12 +240,16 @@ class CrossProfiler:
         pos, sizes = self.edges(size, k0, k1)
         if not pos and look is None:
             return None
-        ch = v.shape[1]
-        # cumulative sums (one flat list: cheaper to make than a list of rows)
-        cs = [0.0] * ch + v.astype(np.float64).cumsum(axis=0).ravel().tolist()
+        n, ch = v.shape
+        # cumulative sums along the profile from a zero row on, in float64: cv2.integral of
+        # the profile as one image row (the same sequential sums as numpy's cumsum, zero
+        # row included, in a third of the time); a memoryview reads the few numbers a box
+        # needs as Python floats (converting all of them to a list costs more)
+        cs = memoryview(cv2.integral(v.reshape(1, n, ch), sdepth=cv2.CV_64F)[1].ravel())
         inv, half = 1.0 / self.ds, self.half
 
         def box(a_px: float, b_px: float) -> list | None:
+            """Mean colour over the samples from a_px to b_px [px] (inside [k0, k1))."""
             a = int((a_px + half) * inv + 0.5)
             b = int((b_px + half) * inv + 0.5)
             a = k0 if a < k0 else (k1 if a > k1 else a)
@@ -234,7 +258,10 @@ class CrossProfiler:
                 return None
             s = 1.0 / (b - a)
             a, b = a * ch, b * ch
-            return [(y - x) * s for x, y in zip(cs[a:a + ch], cs[b:b + ch], strict=True)]
+            if ch == 3:
+                return [(cs[b] - cs[a]) * s, (cs[b + 1] - cs[a + 1]) * s,
+                        (cs[b + 2] - cs[a + 2]) * s]
+            return [(cs[b + i] - cs[a + i]) * s for i in range(ch)]
 
         w = float(width_px)
         best = self._pairs(box, pos, sizes, w, reach_px, look) if len(pos) > 1 else None
