@@ -3,6 +3,7 @@
     python bench/bench_tracking_realistic.py                 # both splits, both modes
     python bench/bench_tracking_realistic.py --split held_out --by material
     python bench/bench_tracking_realistic.py --set foreground=dark --frames DIR -v
+    python bench/bench_tracking_realistic.py --jitter-um 1.5,3,5   # base point a little off
 
 The set is rendered by ``scan_ros.hardware.camera.scene`` (independently of the tracker),
 calibrated with ``camera_calibrate`` on rendered checkerboards, and kept in a folder
@@ -127,17 +128,32 @@ def summarise(rows: list[dict]) -> dict:
     }
 
 
+def jittered(overrides: dict, jitter_um: tuple[float, ...]) -> list[dict]:
+    """The overrides once as given and once per base-point offset of ``jitter_um``
+    (micrometres, each in a direction of its own): the base point a calibration puts a
+    few micrometres off, where a check that only just holds shows up as a wrong tip."""
+    base = TrackerConfig(**{k: v for k, v in overrides.items()
+                            if k in ('base_x_m', 'base_z_m')})
+    out = [dict(overrides)]
+    for i, um in enumerate(jitter_um):
+        angle = 2.0 * np.pi * (i + 0.5) / max(len(jitter_um), 1)
+        out.append({**overrides, 'base_x_m': base.base_x_m + 1e-6 * um * np.cos(angle),
+                    'base_z_m': base.base_z_m + 1e-6 * um * np.sin(angle)})
+    return out
+
+
 def evaluate(folder: Path, splits: tuple[str, ...], overrides: dict,
-             calibration: str = 'checkerboard') -> dict:
-    """{split: {mode: (summary, rows)}}."""
+             calibration: str = 'checkerboard', jitter_um: tuple[float, ...] = ()) -> dict:
+    """{split: {mode: (summary, rows)}}; with ``jitter_um`` every frame is measured once
+    more per base-point offset (see :func:`jittered`), each a row of its own."""
     out: dict = {}
     cv2.setNumThreads(1)
     for split in splits:
         cases = frames(folder, split)
         out[split] = {}
         for mode in MODES:
-            rows = [measure_case(c, mode, overrides, calibration) for c in cases
-                    if in_mode(c, mode)]
+            rows = [measure_case(c, mode, o, calibration) for c in cases
+                    if in_mode(c, mode) for o in jittered(overrides, jitter_um)]
             out[split][mode] = (summarise(rows), rows)
     return out
 
@@ -215,11 +231,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--by', metavar='CONDITION',
                         help='break the figures down by a condition (material, background, '
                         'light, lens, resolution, marker, holder, ...)')
+    parser.add_argument('--jitter-um', metavar='D,D,...', default='',
+                        help='measure every frame again with the base point moved by each of '
+                        'these distances [um] (robustness of the checks; e.g. 1.5,3,5)')
     parser.add_argument('--json', action='store_true', help='print the summaries as JSON')
     parser.add_argument('-v', '--verbose', action='store_true', help='one line per frame')
     args = parser.parse_args(argv)
     splits = SPLITS if args.split == 'all' else (args.split,)
-    results = evaluate(args.frames, splits, _parse_set(args.set), args.calibration)
+    try:
+        jitter = tuple(float(v) for v in args.jitter_um.split(',') if v.strip())
+    except ValueError:
+        raise SystemExit(f'--jitter-um {args.jitter_um!r}: expected numbers separated by '
+                         'commas') from None
+    results = evaluate(args.frames, splits, _parse_set(args.set), args.calibration, jitter)
     if args.json:
         print(json.dumps({sp: {m: s for m, (s, _) in modes.items()}
                           for sp, modes in results.items()}, indent=1))
