@@ -53,6 +53,7 @@ from scan_ros.nodes.runner import (
     asks_for_help,
     node_usage,
     one_line,
+    report_failure,
     report_signal,
     spin,
     stop_executor,
@@ -409,8 +410,7 @@ def _main(args: list[str] | None, signals: StopSignals) -> int:
         say(f'experiment_node: error: {one_line(exc)}')
         code = 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback; safe stop below
-        say(f'experiment_node: error: {type(exc).__name__}: {one_line(exc)}')
-        code = 1
+        code = report_failure('experiment_node', exc, signals)
     finally:
         if node is not None:
             node.shutdown(executor)

@@ -148,6 +148,17 @@ def node_usage(program: str) -> str:
             'config/real_rig.yaml are parameter files for it.')
 
 
+def report_failure(program: str, exc: Exception, signals: StopSignals) -> int:
+    """One line for an error that ended the spin; the exit code (0 if it is a stop signal's
+    doing: a signal that lands while rclpy's C++ layer converts a call's arguments comes
+    out as that call's TypeError, not as KeyboardInterrupt)."""
+    if signals.received_name:
+        report_signal(program, signals)
+        return 0
+    say(f'{program}: error: {type(exc).__name__}: {one_line(exc)}')
+    return 1
+
+
 def run_node(program: str, factory: Callable[..., Node], args: list[str] | None = None,
              context=None) -> int:
     """Build the node with ``factory(context=...)``, spin it, clean up on every exit path."""
@@ -177,8 +188,7 @@ def _run(program: str, factory: Callable[..., Node], args: list[str] | None, con
         say(f'{program}: error: {one_line(exc)}')
         code = 2
     except Exception as exc:  # noqa: BLE001 - one line, no traceback; cleanup below
-        say(f'{program}: error: {type(exc).__name__}: {one_line(exc)}')
-        code = 1
+        code = report_failure(program, exc, signals)
     finally:
         if node is not None:
             shutdown = getattr(node, 'shutdown', None) or getattr(node, 'close', None)
