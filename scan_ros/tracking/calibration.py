@@ -434,29 +434,28 @@ class PixelScale:
         self.rows, self.cols = len(ys), len(xs)
         self._cells = self.grid.tolist()    # read per profile: plain floats are cheaper
 
-    def jacobian(self, x: float, y: float) -> tuple[float, float, float, float]:
-        """d(plane)/d(pixel) at (x, y): (dx/du, dx/dv, dz/du, dz/dv) [m/px]."""
+    def _corners(self, x: float, y: float) -> tuple[list, list, list, list, float, float]:
+        """The grid's four cells around pixel (x, y) and the bilinear weights (fx, fy)."""
         gx = min(max(x / self.step, 0.0), self.cols - 1.000001)
         gy = min(max(y / self.step, 0.0), self.rows - 1.000001)
         i, j = int(gy), int(gx)
-        fy, fx = gy - i, gx - j
-        ex, ey = 1 - fx, 1 - fy
         r0, r1 = self._cells[i], self._cells[i + 1]
+        return r0[j], r0[j + 1], r1[j], r1[j + 1], gx - j, gy - i
+
+    def jacobian(self, x: float, y: float) -> tuple[float, float, float, float]:
+        """d(plane)/d(pixel) at (x, y): (dx/du, dx/dv, dz/du, dz/dv) [m/px]."""
+        p0, q0, u0, w0, fx, fy = self._corners(x, y)
+        ex, ey = 1 - fx, 1 - fy
         m = [(p * ex + q * fx) * ey + (u * ex + w * fx) * fy
-             for p, q, u, w in zip(r0[j], r0[j + 1], r1[j], r1[j + 1], strict=True)]
+             for p, q, u, w in zip(p0, q0, u0, w0, strict=True)]
         return m[0], m[1], m[2], m[3]
 
     def width_px(self, length_m: float, x: float, y: float, tx: float, ty: float) -> float:
         """How wide a band ``length_m`` wide in the plane looks at pixel (x, y) across the
         image direction (tx, ty) it runs along [px]."""
-        # self.jacobian(x, y), written out: this runs once per cross profile
-        gx = min(max(x / self.step, 0.0), self.cols - 1.000001)
-        gy = min(max(y / self.step, 0.0), self.rows - 1.000001)
-        i, j = int(gy), int(gx)
-        fy, fx = gy - i, gx - j
+        # the Jacobian's four entries written out: this runs once per cross profile
+        p0, q0, u0, w0, fx, fy = self._corners(x, y)
         ex, ey = 1 - fx, 1 - fy
-        r0, r1 = self._cells[i], self._cells[i + 1]
-        p0, q0, u0, w0 = r0[j], r0[j + 1], r1[j], r1[j + 1]
         a = (p0[0] * ex + q0[0] * fx) * ey + (u0[0] * ex + w0[0] * fx) * fy
         b = (p0[1] * ex + q0[1] * fx) * ey + (u0[1] * ex + w0[1] * fx) * fy
         c = (p0[2] * ex + q0[2] * fx) * ey + (u0[2] * ex + w0[2] * fx) * fy
