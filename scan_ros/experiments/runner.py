@@ -12,7 +12,8 @@ import abc
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -264,6 +265,29 @@ def _xyz(prefix: str, value: np.ndarray | None) -> dict[str, float]:
     return {f'{prefix}_{a}_m': float(v) for a, v in zip('xyz', value, strict=True)}
 
 
+@contextmanager
+def protocol_run(runner: Any) -> Iterator[None]:
+    """A runner's steps, ended whichever way they end: its ``state`` and last progress
+    report (finished, aborted, or failed with the error's first line), then the rig's safe
+    stop. ``runner`` has ``state``, ``steps``, ``records``, ``io`` and ``_report``."""
+    runner.state = 'running'
+    try:
+        yield
+        runner.state = 'finished'
+        runner._report(len(runner.steps), 'finished', message='done')
+    except ExperimentAbortedError:
+        runner.state = 'aborted'
+        runner._report(len(runner.records), 'aborted', message='aborted')
+        raise
+    except BaseException as exc:
+        runner.state = 'failed'
+        runner._report(len(runner.records), 'failed', message=str(exc).splitlines()[0]
+                       if str(exc) else type(exc).__name__)
+        raise
+    finally:
+        runner.io.safe_stop()
+
+
 class ProtocolRunner:
     """Runs ``steps`` on ``io``; returns the records of the steps that completed."""
 
@@ -300,8 +324,7 @@ class ProtocolRunner:
 
     def run(self) -> list[dict[str, Any]]:
         """Run every step. Raises ExperimentAbortedError if aborted (after the safe stop)."""
-        self.state = 'running'
-        try:
+        with protocol_run(self):
             in_a_row = 0
             for step in self.steps:
                 record = self.run_step(step)
@@ -310,19 +333,6 @@ class ProtocolRunner:
                 limit = self.cfg.max_unsettled_in_a_row
                 if limit and in_a_row >= limit:
                     raise RigNotFollowingError(_not_following(in_a_row, step, record))
-            self.state = 'finished'
-            self._report(len(self.steps), 'finished', message='done')
-        except ExperimentAbortedError:
-            self.state = 'aborted'
-            self._report(len(self.records), 'aborted', message='aborted')
-            raise
-        except BaseException as exc:
-            self.state = 'failed'
-            self._report(len(self.records), 'failed', message=str(exc).splitlines()[0]
-                         if str(exc) else type(exc).__name__)
-            raise
-        finally:
-            self.io.safe_stop()
         return self.records
 
     def run_step(self, step: Step) -> dict[str, Any]:

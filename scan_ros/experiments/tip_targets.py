@@ -24,11 +24,11 @@ import numpy as np
 
 from scan_ros.experiments.protocols import Step
 from scan_ros.experiments.runner import (
-    ExperimentAbortedError,
     Progress,
     RigIO,
     RigNotFollowingError,
     SettleConfig,
+    protocol_run,
 )
 
 
@@ -107,8 +107,7 @@ class TipTargetsRunner:
                                   self.eta_s(done), state, label, message))
 
     def run(self) -> list[dict[str, Any]]:
-        self.state = 'running'
-        try:
+        with protocol_run(self):
             in_a_row = 0
             for step in self.steps:
                 record = self.run_step(step)
@@ -124,19 +123,6 @@ class TipTargetsRunner:
                         f'or faulted (last: {step.label}, controller: {record.get("mode")}, '
                         f'{record.get("message")}): is shape_controller_node running? (see '
                         'its diagnostics)')
-            self.state = 'finished'
-            self._report(len(self.steps), 'finished', message='done')
-        except ExperimentAbortedError:
-            self.state = 'aborted'
-            self._report(len(self.records), 'aborted', message='aborted')
-            raise
-        except BaseException as exc:
-            self.state = 'failed'
-            self._report(len(self.records), 'failed',
-                         message=str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-            raise
-        finally:
-            self.io.safe_stop()
         return self.records
 
     # -- steps ---------------------------------------------------------------------------------
