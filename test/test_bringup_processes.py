@@ -97,7 +97,7 @@ def test_free_bending_run_with_every_node_in_its_own_process(tmp_path, ros_conte
 
     # the protocol ran end to end over DDS, with the real drivers on the emulated devices
     info = read_run_info(run_dir)
-    assert info['state'] == 'finished', info
+    assert info['state'] == 'finished', f'{info}\n{output}'
     rows = read_steps(run_dir)
     assert [r['setpoint_cable_a_n'] for r in rows] == [0.0, 0.5, 1.0, 0.5, 0.0]
     for r in rows:

@@ -37,6 +37,7 @@ class Plant(Node):
         self.tension = dict(self.setpoint)
         self.force = 0.0
         self.torque_calls = []
+        self.torque_refused = ''        # a message: switching torque on is refused with it
         self.release_calls = 0
         self.setpoints_seen = []
         self.create_subscription(JointState, names.TENSION_SETPOINT, self._on_setpoint, 10)
@@ -62,7 +63,8 @@ class Plant(Node):
 
     def _on_torque(self, request, response):
         self.torque_calls.append(request.data)
-        response.success = True
+        response.success = not (request.data and self.torque_refused)
+        response.message = self.torque_refused if request.data else ''
         return response
 
     def _on_release(self, request, response):
@@ -203,6 +205,22 @@ def test_run_records_every_step_and_leaves_the_rig_safe(rig, tmp_path):
     segs = sorted(p.name for p in (run / 'segments').glob('*.mcap'))
     assert segs[0] == '0000_prepare.mcap' and segs[-1].endswith('_safe_stop.mcap')
     assert len(segs) == 5 + 2
+
+
+def test_a_run_whose_torque_is_refused_fails_at_once_and_stops_safely(rig, tmp_path):
+    """servo_node refuses torque on: the run fails before the first step, with the reason,
+    instead of timing out step after step on limp servos."""
+    node, plant, probe, status = rig()
+    plant.torque_refused = 'servo bus down'
+    started = time.monotonic()
+    assert _call(probe, Trigger, names.EXPERIMENT_START, Trigger.Request()).success
+    assert node.wait_done(30)
+    info = read_run_info(tmp_path / 'run')
+    assert info['state'] == 'failed' and info['steps_recorded'] == 0
+    assert info['error'] == 'servo_node did not switch torque on (torque on: servo bus down)'
+    assert time.monotonic() - started < 10          # no step waited for its settle timeout
+    assert plant.torque_calls == [True, False] and plant.release_calls == 1
+    assert status[-1]['state'] == 'failed' and 'torque on' in status[-1]['message']
 
 
 def test_abort_mid_run_stops_safely_and_keeps_the_recording(rig, tmp_path):

@@ -28,8 +28,8 @@ class ExperimentConfig:
     autostart: bool = setting(False, 'start the protocol once the node is up, '
                               'without waiting for experiment/start')
     ready_timeout_s: float = setting(
-        30.0, 'give up a run if tensions, tracked tip and servo states do not arrive within '
-        'this [s]',
+        30.0, 'give up a run if tensions, tracked tip, servo states and the servo torque '
+        'service are not there within this [s]',
         low=0.5, high=600.0)
     confirm_timeout_s: float = setting(
         0.0, 'bench: fail the run if the operator does not confirm within this; 0 = wait [s]',

@@ -118,6 +118,7 @@ class RosRigIO(RigIO):
         self.log: StepLog | None = None
         self.rows = 0
         self._stopped = False
+        self.call_problem = ''       # why the last service call failed
 
     @property
     def messages(self) -> int:
@@ -223,6 +224,9 @@ class RosRigIO(RigIO):
                 missing.append(f'{names.CAMERA_TIP} (is camera_node running?)')
             if need_servo and 'servo' not in node.latest.raw:
                 missing.append(f'{names.SERVO_STATE} (is servo_node running?)')
+            elif need_servo and not node.torque_client.service_is_ready():
+                # a service is discovered after the topics on a busy machine
+                missing.append(f'the {names.SERVO_TORQUE} service (is servo_node running?)')
             if not missing:
                 return
             if time.monotonic() > deadline:
@@ -234,23 +238,32 @@ class RosRigIO(RigIO):
         node = self.node
         timeout = node.config.service_timeout_s
         if not client.wait_for_service(timeout_sec=min(timeout, 1.0)):
-            node.get_logger().warning(f'{what}: service {client.srv_name} not available')
+            self.call_problem = f'{what}: service {client.srv_name} not available'
+            node.get_logger().warning(self.call_problem)
             return False
         future = client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _f: done.set())
         if not done.wait(timeout):
-            node.get_logger().warning(f'{what}: no answer within {timeout:.1f} s')
+            self.call_problem = f'{what}: no answer within {timeout:.1f} s'
+            node.get_logger().warning(self.call_problem)
             return False
         result = future.result()
         ok = bool(getattr(result, 'success', False))
         if not ok:
-            node.get_logger().warning(f'{what}: {getattr(result, "message", "refused")}')
+            self.call_problem = f'{what}: {getattr(result, "message", "refused")}'
+            node.get_logger().warning(self.call_problem)
         return ok
 
     def call_torque(self, enabled: bool) -> bool:
         return self._call(self.node.torque_client, SetBool.Request(data=enabled),
                           f'torque {"on" if enabled else "off"}')
+
+    def switch_torque_on(self) -> None:
+        """Torque on before the first step, or the run fails here: with the servos limp
+        every step would time out and the run end as 'did not settle' much later."""
+        if not self.call_torque(True):
+            raise RuntimeError(f'servo_node did not switch torque on ({self.call_problem})')
 
     def safe_stop(self) -> None:
         if self._stopped:

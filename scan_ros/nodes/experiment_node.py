@@ -270,7 +270,7 @@ class ExperimentNode(Node):
                                    f'recording into {run_dir}')
             io.wait_ready()
             if self.config.enable_torque:
-                io.call_torque(True)
+                io.switch_torque_on()
             if tip_targets:
                 TipTargetsRunner(steps, io, self.settle_config).run()
             else:
