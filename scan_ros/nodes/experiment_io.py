@@ -234,9 +234,9 @@ class RosRigIO(RigIO):
                                    f'{node.config.ready_timeout_s:.0f} s')
             self.wait(0.05)
 
-    def _call(self, client, request, what: str) -> bool:
+    def _call(self, client, request, what: str, timeout_s: float | None = None) -> bool:
         node = self.node
-        timeout = node.config.service_timeout_s
+        timeout = node.config.service_timeout_s if timeout_s is None else timeout_s
         if not client.wait_for_service(timeout_sec=min(timeout, 1.0)):
             self.call_problem = f'{what}: service {client.srv_name} not available'
             node.get_logger().warning(self.call_problem)
@@ -255,14 +255,13 @@ class RosRigIO(RigIO):
             node.get_logger().warning(self.call_problem)
         return ok
 
-    def call_torque(self, enabled: bool) -> bool:
-        return self._call(self.node.torque_client, SetBool.Request(data=enabled),
-                          f'torque {"on" if enabled else "off"}')
-
     def switch_torque_on(self) -> None:
         """Torque on before the first step, or the run fails here: with the servos limp
-        every step would time out and the run end as 'did not settle' much later."""
-        if not self.call_torque(True):
+        every step would time out and the run end as 'did not settle' much later. A busy
+        machine gets the ready timeout for the answer, not only the service timeout."""
+        timeout = max(self.node.config.service_timeout_s, self.node.config.ready_timeout_s)
+        if not self._call(self.node.torque_client, SetBool.Request(data=True), 'torque on',
+                          timeout_s=timeout):
             raise RuntimeError(f'servo_node did not switch torque on ({self.call_problem})')
 
     def safe_stop(self) -> None:
