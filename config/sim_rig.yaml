@@ -109,6 +109,7 @@ bringup:
     zero_offsets_rad: [3.141592653589793, 3.141592653589793]
     directions: [1, 1]
     rate_hz: 200.0
+    state_rate_hz: 50.0         # servo/joint_states and cable/displacement (not every cycle)
     spool_radius_m: 0.01
     position_min_rad: -0.5
     position_max_rad: 1.5

@@ -189,3 +189,22 @@ def test_tension_controller_parameters_are_declared(ros_context):
     finally:
         node.shutdown()
         node.destroy_node()
+
+
+def test_the_state_is_published_at_state_rate_hz_not_every_cycle(rig_factory):
+    """At 200 bus cycles a second, servo/joint_states and cable/displacement come at
+    state_rate_hz (here 10 Hz), while the bus cycles on."""
+    from scan_ros.nodes.servo_node import ServoNodeConfig, state_due
+    cfg = ServoNodeConfig(rate_hz=200.0, state_rate_hz=50.0)
+    assert state_due(0.0, -1e9, cfg)
+    assert not state_due(0.0175 - 1e-6, 0.0, cfg) and state_due(0.0175, 0.0, cfg)
+    assert state_due(0.0, 0.0, ServoNodeConfig(rate_hz=20.0, state_rate_hz=50.0))
+    rig = rig_factory(protocol='2.0', rate_hz=200.0, state_rate_hz=10.0)
+    assert rig.spin_until(lambda: len(rig.joints) >= 2)
+    cycles, joints, cables = rig.node.loop.cycles, len(rig.joints), len(rig.cables)
+    started = time.monotonic()
+    rig.spin_until(lambda: time.monotonic() - started > 2.0)
+    span = time.monotonic() - started
+    cycles, joints = rig.node.loop.cycles - cycles, len(rig.joints) - joints
+    assert cycles > 3 * joints                    # not one message per cycle
+    assert 0 < joints <= 10.0 * span + 2 and len(rig.cables) - cables <= 10.0 * span + 2

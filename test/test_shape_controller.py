@@ -16,8 +16,10 @@ from scan_ros.control.shape_controller import (
     CLOSED_LOOP,
     FEEDFORWARD,
     HOLDING,
+    TAKE_UP_FADE_RAD,
     ShapeController,
     ShapeControllerConfig,
+    antagonist_take_up_n,
 )
 from scan_ros.control.shape_estimator import ShapeEstimator
 from scan_ros.control.shape_map import LOADING, ShapeMap
@@ -39,14 +41,14 @@ def nominal_map():
 
 
 def make_loop(shape_map, estimate=False, true_e=TRUE_E, true_mu=TRUE_MU, camera=True,
-              **config):
+              tension_latency_s=0.0, **config):
     clock = ManualClock()
     rig = SimulatedRig(SimRigConfig(youngs_modulus_pa=true_e, friction_coefficient=true_mu),
                        clock=clock)
     controller = ShapeController(shape_map, ShapeControllerConfig(**config))
     estimator = ShapeEstimator(NOMINAL) if estimate else None
     loop = ShapeLoop(rig, clock, controller, estimator, control_hz=25.0, camera_fps=20.0,
-                     camera_latency_s=0.1)
+                     camera_latency_s=0.1, tension_latency_s=tension_latency_s)
     loop.camera_on = camera
     loop.run(0.3)              # the camera's first frames are in before the first goal
     return loop
@@ -308,3 +310,67 @@ def test_a_stream_toward_straight_takes_up_the_antagonist_before_it_crosses(nomi
 
     loop.run(6.0, stream)
     assert at_crossing and at_crossing[0] > 0.5 * c.config.take_up_n
+
+
+def test_the_antagonist_of_a_stream_is_kept_taut_while_it_unbends_and_near_straight():
+    n, rad, fade = 0.2, 0.6, TAKE_UP_FADE_RAD
+    assert antagonist_take_up_n(False, 0.1, 0.0, n, rad) == 0.0      # steps: never
+    assert antagonist_take_up_n(True, 0.3, 0.0, n, rad) == n         # near straight
+    assert antagonist_take_up_n(True, -0.6, 0.0, n, rad) == n
+    # bending away beyond take_up_rad: let go over TAKE_UP_FADE_RAD (a ramp, no step)
+    assert antagonist_take_up_n(True, -(rad + 0.5 * fade), 0.0, n, rad) == \
+        pytest.approx(0.5 * n)
+    assert antagonist_take_up_n(True, 1.3, 0.0, n, rad) == 0.0
+    # unbending from 90 deg: taken up over TAKE_UP_FADE_RAD from the turn, then held
+    assert antagonist_take_up_n(True, 1.5, 0.5 * fade, n, rad) == pytest.approx(0.5 * n)
+    assert antagonist_take_up_n(True, -1.2, 0.3, n, rad) == n
+
+
+def test_the_first_goal_of_a_stream_from_rest_does_not_dip():
+    """A trajectory from rest toward straight begins with a change smaller than a step:
+    it begins a stream (the reference follows it), not a step that would dip
+    undershoot_rad past it, a release the tensions then hold for a second."""
+    from scan_ros.control.shape_reference import Reference
+    ref = Reference(ShapeControllerConfig())
+    ref.step(-90 * DEG, 0.0, -89.1 * DEG)
+    t = 0.0
+    while t < 5.0:
+        t += 0.04
+        ref.advance(t, 0.04)
+    assert ref.at_rest
+    goal = -89.09 * DEG                     # a little toward straight, 5 s after the last
+    assert ref.is_stream(goal)
+    ref.follow(goal, t + 0.04)
+    ref.advance(t + 0.04, 0.04)
+    assert not ref.waypoints and abs(ref.angle + ref.lead - goal) < 0.1 * DEG
+
+
+def test_a_sinusoid_crosses_straight_with_late_tension_readings(nominal_map):
+    """Tension readings delivered 50 ms late (a busy PC): servo_node's overshoot bound then
+    lets a cable lead the position of its newest reading less, so the tensions lag a
+    moving setpoint further and a slack antagonist is reeled in slowly. The controller
+    measures that lag and leads the stream by it (with fresh readings it stays near
+    lead_s), and keeps the antagonist taut while the stream unbends: taut, not slack, when
+    it crosses straight."""
+    leads = []
+    for latency in (0.0, 0.05):
+        loop = make_loop(nominal_map, tension_latency_s=latency)
+        c = loop.controller
+        loop.goal_angle(-90 * DEG)
+        loop.run(8.0)
+        t0 = loop.clock()
+        at_crossing: list[float] = []
+
+        def stream(now: float, c=c, t0=t0, loop=loop, at_crossing=at_crossing) -> None:
+            goal = -90 * DEG * math.cos(2 * math.pi * 0.05 * (now - t0))
+            c.set_goal_angle(goal, now)
+            if not at_crossing and goal >= 0.0:
+                at_crossing.append(loop.rig.tensions_n()['cable_a'])
+
+        loop.run(5.5, stream)
+        assert c.ref.stream and c.ref.stream_lead_s == pytest.approx(
+            max(c.config.lead_s, c.tension_lag.lag_s))
+        leads.append(c.ref.stream_lead_s)
+        assert at_crossing[0] > 0.5 * c.config.take_up_n   # (without: slack, 0 N)
+    assert leads[0] < c.config.lead_s + 0.03
+    assert leads[1] > leads[0] + 0.02

@@ -71,6 +71,10 @@ class ServoLoopConfig:
                                 'order of servo_ids', read_only=True)
     rate_hz: float = setting(200.0, 'bus cycles per second (one goal write + one state read)',
                              low=1.0, high=1000.0)
+    state_rate_hz: float = setting(50.0, 'servo/joint_states and cable/displacement are '
+                                   'published at most this often (at most once per bus '
+                                   'cycle; the tension control runs every cycle whatever '
+                                   'this is) [Hz]', low=0.1, high=1000.0)
     spool_radius_m: float = setting(0.01, 'radius of the spool the cable winds on [m]: cable '
                                     'displacement = radius x shaft angle', low=0.001, high=0.1)
     position_min_rad: float = setting(-0.5, 'software limit: lowest goal shaft angle [rad]',

@@ -36,7 +36,12 @@ How a goal is reached (the reference: :mod:`scan_ros.control.shape_reference`):
   and the agonist is held ``hold_release_n`` below the tension that reached it, where the
   tension loop's dither only releases, which the sticking knots do not follow.
 * **Streams** (trajectories) are tracked with a band-limited integral of the error
-  (``integral_gain_per_s``) and the friction reversed ahead of each turning point.
+  (``integral_gain_per_s``) and the friction reversed ahead of each turning point. The
+  feedforward leads a stream by the tension loop's lag as measured (setpoints sent against
+  the tensions read: :mod:`scan_ros.control.tension_lag`; ``lead_s`` at least,
+  ``max_lead_s`` at most): late readings make servo_node's overshoot bound hold the
+  tension back further behind a ramp, 0.2 s on a busy PC. Its antagonist is kept taut
+  while it unbends and near straight (:func:`antagonist_take_up_n`).
 * **Model estimate.** At each rest on the loading branch the pair (tension holding the
   shape, tracked tip) goes to the estimator (:mod:`scan_ros.control.shape_estimator`),
   whose refit comes back as a new map, taken at the next step goal. Feedforward only with
@@ -70,6 +75,7 @@ from scan_ros.control import shape_safety
 from scan_ros.control.shape_estimator import PairSample
 from scan_ros.control.shape_map import LOADING, UNLOADING, ShapeMap
 from scan_ros.control.shape_reference import Reference
+from scan_ros.control.tension_lag import TensionLag
 from scan_ros.model.inverse import UnreachableGoalError
 
 CABLE_A, CABLE_B = names.CABLE_NAMES
@@ -93,12 +99,14 @@ class ShapeControllerConfig:
         'tension loop then has to arrive too before a rest is judged: slower steps) [N]',
         low=0.0, high=5.0, read_only=True)
     take_up_n: float = setting(
-        0.2, 'while a streamed goal is within take_up_rad of straight, the antagonist is '
-        'held at least this taut, so it is not slack when it takes over (servo_node pulls a '
-        'slack cable in by at most (setpoint + max_overshoot_n) / stiffness per tension '
-        'reading: a low setpoint takes up slack slowly) [N]', low=0.0, high=1.0)
+        0.2, 'while a stream unbends, or is within take_up_rad of straight, the antagonist is '
+        'held at least this taut (reeled in as its path shortens), so it is not slack when '
+        'it takes over: servo_node pulls a slack cable in by at most (setpoint + '
+        'max_overshoot_n) / stiffness per tension reading, slowly when the readings are '
+        'late [N]', low=0.0, high=1.0)
     take_up_rad: float = setting(
-        0.6, 'see take_up_n [rad]', low=0.0, high=1.0)
+        0.6, 'see take_up_n; bending away beyond it, the take-up is let go over 0.1 rad '
+        '[rad]', low=0.0, high=1.0)
     max_antagonist_excess_n: float = setting(
         0.3, "the agonist's setpoint follows the antagonist's measured tension off its own "
         'setpoint, up to this either way (0: off) [N]', low=0.0, high=2.0)
@@ -107,6 +115,10 @@ class ShapeControllerConfig:
     lead_s: float = setting(
         0.08, "the feedforward runs this far ahead of a moving reference (the tension loop's "
         'lag) [s]', low=0.0, high=1.0)
+    max_lead_s: float = setting(
+        0.4, "a stream is led by the tension loop's measured lag (setpoints sent against the "
+        'tensions measured) when that is longer than lead_s, up to this (at most lead_s: '
+        'always lead_s) [s]', low=0.0, high=1.0)
     integral_gain_per_s: float = setting(
         2.0, 'streaming: rate at which the bending-angle error is integrated into the '
         'command [1/s]', low=0.0, high=100.0)
@@ -229,6 +241,30 @@ class ShapeControllerConfig:
 
 
 
+TAKE_UP_FADE_RAD = 0.1
+
+
+def antagonist_take_up_n(stream: bool, command_rad: float, unbent_rad: float,
+                         take_up_n: float, take_up_rad: float) -> float:
+    """The least tension the antagonist of a stream is held at [N] (0: none).
+
+    Unbending, the antagonist's path shortens: at its zero setpoint it falls slack, more
+    with every degree toward straight, and slack it cannot pull when the stream crosses
+    over until it is reeled in, by at most (setpoint + max_overshoot_n) / stiffness per
+    tension reading (servo_node's overshoot bound: 2 mm of slack took 1.7 s on a busy PC).
+    So the antagonist is kept ``take_up_n`` taut while a stream unbends (``unbent_rad``:
+    how far it came back toward straight since it turned) and while it is within
+    ``take_up_rad`` of straight, where it may cross over; it reels in as its path
+    shortens. Taken up and let go over ``TAKE_UP_FADE_RAD`` (a step would jerk the shape;
+    the agonist makes up for the antagonist's measured tension). Steps are not streams:
+    they dip and approach at rest.
+    """
+    if not stream:
+        return 0.0
+    near = 1.0 - (abs(command_rad) - take_up_rad) / TAKE_UP_FADE_RAD
+    return take_up_n * min(max(near, unbent_rad / TAKE_UP_FADE_RAD, 0.0), 1.0)
+
+
 @dataclass
 class Goal:
     """An accepted goal (SI, scan_base)."""
@@ -284,6 +320,8 @@ class ShapeController:
         self._last_tip_time: float | None = None
         self._tip_seen_s: float | None = None   # capture time of the newest tracked tip
         self._tensions: deque[tuple[float, float, float]] = deque(maxlen=100)
+        self.tension_lag = TensionLag(max_lag_s=max(cfg.max_lead_s, cfg.lead_s),
+                                      initial_s=cfg.lead_s)
         self._close_since: float | None = None    # tensions at their setpoints since
         self._rest_from = -math.inf        # tips captured from here on judge the rest
         self._rest_tips: deque[tuple[float, float, float, float]] = deque(maxlen=200)
@@ -341,13 +379,17 @@ class ShapeController:
                 and source == goal.source:
             goal.received_s = self.ref.goal_time = now   # the same goal again: keep at it
             return goal
-        streaming = goal is not None and self.ref.is_stream(angle, now)
-        if streaming:
-            self.ref.follow(angle, now)
-        else:
+        streaming = goal is not None and self.ref.is_stream(angle)
+        if not (streaming and self.ref.stream):
+            # a new motion (a step, or the first goal of a stream): the hold's integral
+            # was right at the goal it was found at only (carried into a stream it would
+            # turn with the side and push it the wrong way across straight)
             if self.pending_map is not None and self.feedback:
                 self._swap_map()
             self.integral_rad = 0.0
+        if streaming:
+            self.ref.follow(angle, now)
+        else:
             self.ref.step(angle, now, self._aim(angle))
             self._closed_goal = False
             self._dip_since, self._dip_deepened = None, 0
@@ -418,6 +460,9 @@ class ShapeController:
         if tensions_fresh and (not self._tensions or tension_time_s > self._tensions[-1][0]):
             self._tensions.append((tension_time_s, float(tensions_n.get(CABLE_A, math.nan)),
                                    float(tensions_n.get(CABLE_B, math.nan))))
+            self.tension_lag.measured(tension_time_s, tensions_n)
+            self.ref.stream_lead_s = min(max(cfg.lead_s, self.tension_lag.lag_s),
+                                         max(cfg.max_lead_s, cfg.lead_s))
         if tip_m is not None and tip_time_s is not None:
             self._tip_seen_s = tip_time_s
         if self.goal is None:
@@ -718,19 +763,15 @@ class ShapeController:
         if self._reached_at is not None and branch == LOADING and u != 0.0:
             u -= math.copysign(self._hold_release(u), u)
         ta, tb = self.map.tensions(u)
-        excess = 0.0 if ref.at_rest else self._antagonist_excess(side)
-        if excess != 0.0 and u != 0.0:          # the agonist makes up for it
-            if side > 0:
-                ta = min(max(ta + excess, self.map.pretension_n), cfg.max_tension_n - 1e-6)
-            else:
-                tb = min(max(tb + excess, self.map.pretension_n), cfg.max_tension_n - 1e-6)
-        if ref.stream and abs(reference) < cfg.take_up_rad:
-            # near straight a stream may cross over: keep the antagonist taut, so it can pull
-            # at once (slack, it would first have to take up millimetres of cable)
-            if side > 0:
-                tb = max(tb, cfg.take_up_n)
-            else:
-                ta = max(ta, cfg.take_up_n)
+        guard = antagonist_take_up_n(ref.stream, reference, ref.unbent_rad, cfg.take_up_n,
+                                     cfg.take_up_rad)
+        agonist, antagonist = (ta, tb) if side > 0 else (tb, ta)
+        taken_up = max(antagonist, guard)
+        make_up = 0.0 if ref.at_rest else self._antagonist_excess(side)
+        if make_up != 0.0 and u != 0.0:          # the agonist makes up for it
+            agonist = min(max(agonist + make_up, self.map.pretension_n),
+                          cfg.max_tension_n - 1e-6)
+        ta, tb = (agonist, taken_up) if side > 0 else (taken_up, agonist)
         setpoints = {CABLE_A: ta, CABLE_B: tb}
         strain = self.map.strain_for_u(u, branch)
         problem = shape_safety.check_setpoints(setpoints, cfg.max_tension_n, strain,
@@ -741,6 +782,7 @@ class ShapeController:
             return Output(held, FAULT, self.message, saturated)
         self.setpoints_n = setpoints
         self.predicted_strain = strain
+        self.tension_lag.sent(self._last_t, setpoints)
         return Output(dict(setpoints), '', '', saturated)
 
     def _aim(self, goal: float) -> float:
@@ -761,7 +803,7 @@ class ShapeController:
             self._last_t - self._tip_seen_s <= self.config.tip_timeout_s
 
     def _antagonist_excess(self, side: float) -> float:
-        """How far the antagonist's measured tension is off its setpoint [N].
+        """How far the antagonist's measured tension is off its own setpoint [N].
 
         While the manipulator bends, the antagonist's path lengthens (or, unbending,
         shortens) and its tension loop lags behind paying it out (taking it in); the
@@ -912,6 +954,8 @@ class ShapeController:
             'settled': self.settled, 'reapproaches': self.reapproaches,
             'model_error': {BRANCH_NAMES[b]: num(v) for b, v in self.model_error.items()},
             'integral_rad': num(self.integral_rad),
+            'tension_lag_s': num(self.tension_lag.lag_s),
+            'stream_lead_s': num(self.ref.stream_lead_s),
             'setpoints_n': None if self.setpoints_n is None else dict(self.setpoints_n),
             'predicted_strain': num(self.predicted_strain),
             'max_tension_n': self.config.max_tension_n,

@@ -4,9 +4,9 @@ A goal change of at least ``step_threshold_rad`` is a **step**: the reference ra
 at ``angle_rate_rad_s``, the last ``approach_band_rad`` at ``approach_rate_rad_s``. A step
 toward the straight shape on the same side is **approached from one side**: the reference
 first goes ``undershoot_rad`` past the goal (a *dip*, where it waits until the controller
-says the knots slid back) and comes back pulling. Smaller changes arriving within
-``stream_timeout_s`` of each other are a **stream** (a trajectory): the reference follows
-the newest goal, extrapolated by the stream's rate for one goal period.
+says the knots slid back) and comes back pulling. Smaller changes are a **stream** (a
+trajectory, ended ``stream_timeout_s`` after its last goal): the reference follows the
+newest goal, extrapolated by the stream's rate for one goal period.
 
 The **lead** is how far the feedforward runs ahead of the reference: ``lead_s`` along the
 same path (so the command never turns back where a ramp slows down, and never passes a
@@ -32,6 +32,7 @@ class Reference:
         self.cfg = cfg
         self.angle = 0.0                 # the reference now [rad]
         self.lead = 0.0                  # the feedforward's lead on it [rad]
+        self.stream_lead_s = cfg.lead_s  # a stream's lead [s] (the tension loop's lag)
         self.waypoints: deque[float] = deque()
         self.stream = False
         self.goal = 0.0
@@ -44,16 +45,22 @@ class Reference:
         self.side = 0.0                  # +1: cable a is the agonist, -1: cable b
         self.branch = LOADING
         self.reversed_at = -math.inf     # when the branch last reversed
+        self.turned_at_rad = 0.0         # |command| when it last turned to unloading
         self.last_move = -math.inf       # when the reference last moved
         self.motion_start = math.inf     # when the present motion began
         self._extreme = 0.0
         self._history: deque[tuple[float, float]] = deque(maxlen=200)
 
     # -- goals ---------------------------------------------------------------------------------
-    def is_stream(self, goal: float, now: float) -> bool:
-        """Would ``goal`` continue a stream (a small change soon after the last goal)?"""
-        return abs(goal - self.goal) < self.cfg.step_threshold_rad and \
-            now - self.goal_time <= self.cfg.stream_timeout_s
+    def is_stream(self, goal: float) -> bool:
+        """Does ``goal`` continue, or begin, a stream (a change smaller than a step)?
+
+        Also after a pause: the first goal of a trajectory from rest is a small change,
+        and taken for a step toward straight it would dip ``undershoot_rad`` past itself,
+        a release the agonist's tension (moving only the way of its friction branch)
+        would then hold for a second. A stream of one goal ends ``stream_timeout_s``
+        later; a goal it reached by releasing is then approached again, pulling."""
+        return abs(goal - self.goal) < self.cfg.step_threshold_rad
 
     def step(self, goal: float, now: float, aim: float | None = None) -> None:
         """A step goal: straight there, or past it and back when getting there releases.
@@ -111,6 +118,14 @@ class Reference:
 
     # -- state ---------------------------------------------------------------------------------
     @property
+    def unbent_rad(self) -> float:
+        """How far the command came back toward straight since it last turned (0 while
+        the branch is loading) [rad]."""
+        if self.branch != UNLOADING:
+            return 0.0
+        return max(self.turned_at_rad - abs(self.angle + self.lead), 0.0)
+
+    @property
     def at_rest(self) -> bool:
         return not self.waypoints and not self.stream
 
@@ -151,7 +166,8 @@ class Reference:
             else:
                 period = max(self.period, 0.0)
                 self.angle = self.goal + self.rate * min(since, period)
-                self.lead = self.rate * (min(since + cfg.lead_s, period + cfg.lead_s)
+                lead_s = self.stream_lead_s
+                self.lead = self.rate * (min(since + lead_s, period + lead_s)
                                          - min(since, period))
         else:
             if not self.at_dip:
@@ -214,7 +230,7 @@ class Reference:
                 self.side, want = side, LOADING
             if want != self.branch and abs(rate) > 1e-3:
                 self.branch, self.reversed_at = want, now
-                self._extreme = abs(command)
+                self._extreme = self.turned_at_rad = abs(command)
             return
         side = math.copysign(1.0, command) if command != 0.0 else self.side
         magnitude = abs(command)
@@ -229,6 +245,7 @@ class Reference:
             if magnitude >= self._extreme:
                 self._extreme = magnitude
             elif self._extreme - magnitude > deadband:
+                self.turned_at_rad = self._extreme
                 self.branch, self._extreme, self.reversed_at = UNLOADING, magnitude, now
         elif magnitude <= self._extreme:
             self._extreme = magnitude

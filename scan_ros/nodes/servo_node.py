@@ -10,6 +10,7 @@ so parameter and service calls keep answering while the servos move. The logic l
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import threading
 import time
@@ -54,6 +55,15 @@ class _Log:
 
 
 CONTROL_PREFIX = 'tension_control.'
+
+
+def state_due(now_s: float, published_s: float, config: ServoNodeConfig) -> bool:
+    """Is the state (servo/joint_states, cable/displacement) due again? At most
+    ``state_rate_hz``, with half a bus cycle of slack so that a rate dividing ``rate_hz``
+    is kept (50 Hz at 200 Hz: every 4th cycle). Publishing both every cycle was 400
+    messages a second that nothing needs, taking a busy PC's time from the control."""
+    period = 1.0 / config.state_rate_hz - 0.5 / config.rate_hz
+    return now_s - published_s >= period
 
 
 def default_controller_factory(node: Node) -> Callable[[], object]:
@@ -122,10 +132,13 @@ class ServoNode(Node):
         try:
             loop.connect()
             next_t = time.monotonic()
+            published = -math.inf
             while not self._stop.is_set():
                 sample = loop.cycle()
-                if sample is not None:
+                now = time.monotonic()
+                if sample is not None and state_due(now, published, self.config):
                     self._publish(sample)
+                    published = now
                 next_t += 1.0 / self.config.rate_hz
                 delay = next_t - time.monotonic()
                 if delay > 0:

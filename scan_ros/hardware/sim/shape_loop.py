@@ -64,7 +64,8 @@ class ShapeLoop:
                  estimator: ShapeEstimator | None = None, servo_hz: float = 200.0,
                  control_hz: float = 50.0, camera_fps: float = 30.0,
                  camera_latency_s: float = 0.06, camera_noise_m: float = 0.0,
-                 seed: int = 0, tension_controller: TensionControllerConfig | None = None,
+                 tension_latency_s: float = 0.0, seed: int = 0,
+                 tension_controller: TensionControllerConfig | None = None,
                  servo_config: ServoLoopConfig | None = None) -> None:
         self.rig, self.clock, self.controller, self.estimator = rig, clock, controller, estimator
         self.servo_dt = 1.0 / servo_hz
@@ -73,6 +74,8 @@ class ShapeLoop:
         self.camera_latency = camera_latency_s
         self.camera_noise = camera_noise_m
         self.camera_on = True
+        self.tension_latency = tension_latency_s
+        self._readings: deque[tuple[float, dict[str, float]]] = deque()   # (measured, ...)
         self._rng = np.random.default_rng(seed)
         cfg = servo_config or ServoLoopConfig()
         tc = tension_controller or TensionControllerConfig()
@@ -104,11 +107,7 @@ class ShapeLoop:
         for _ in range(steps):
             self.clock.advance(self.servo_dt)
             now = self.clock()
-            for reading in self.sensor.poll(0.0):
-                self.tensions[reading.channel] = reading.tension_n
-                self.tension_time = now
-            if self.tension_time == now:
-                self.loop.tension_measured(self.tensions, 0.0)
+            self._tension(now)
             self._camera(now)
             if self._cycle % self.control_every == 0:
                 if on_cycle is not None:
@@ -116,6 +115,18 @@ class ShapeLoop:
                 self._control(now)
             self._cycle += 1
             self.loop.cycle()
+
+    def _tension(self, now: float) -> None:
+        """The load cells' readings, delivered ``tension_latency_s`` after they were taken
+        (to servo loop and controller alike, with their age, as over topics)."""
+        measured = {r.channel: r.tension_n for r in self.sensor.poll(0.0)}
+        if measured:
+            self._readings.append((now, measured))
+        while self._readings and self._readings[0][0] + self.tension_latency <= now:
+            taken, values = self._readings.popleft()
+            self.tensions.update(values)
+            self.tension_time = taken
+            self.loop.tension_measured(values, now - taken)
 
     def _camera(self, now: float) -> None:
         if now >= self._next_frame:
