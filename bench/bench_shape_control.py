@@ -1,7 +1,7 @@
 """Benchmark of the shape controller: tip_targets on the simulated rig, and its cycle time.
 
     python bench/bench_shape_control.py            # all figures
-    python bench/bench_shape_control.py --loop     # the manual-clock figures only (~20 s)
+    python bench/bench_shape_control.py --loop     # the manual-clock figures only (~40 s)
 
 The simulated manipulator differs from the controller's model as the issue asks (true E
 -10 %, friction x1.5). Two runs:
@@ -23,7 +23,8 @@ The simulated manipulator differs from the controller's model as the issue asks 
   manipulator's tip at the reference angle on the branch its knots hold, as the demo's
   report measures it; ``shape_loop_sine_rms_loading_mm`` always against the pulled
   branch's tip, which counts the 1.8 mm between the branches at 90 deg while the
-  reference releases), and the wall time of one
+  reference releases), ``shape_loop_sine_rms_late_tension_mm`` (the same, every tension
+  reading delivered 50 ms late, as on a busy PC), and the wall time of one
   controller cycle, ``shape_controller_cycle_ms`` (median) and ``_p99_ms``.
 """
 
@@ -43,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 DEG = math.pi / 180
 CONTROL_HZ = 25.0
 STEP_TIMEOUT_S = 12.0
+LATE_TENSION_S = 0.05
 
 
 def _loop_parts():
@@ -58,7 +60,7 @@ def _loop_parts():
     return true, model_map, true_map, LOADING
 
 
-def _make_loop(true, model_map, estimate: bool = False):
+def _make_loop(true, model_map, estimate: bool = False, tension_latency_s: float = 0.0):
     from scan_ros.control.shape_controller import ShapeController, ShapeControllerConfig
     from scan_ros.control.shape_estimator import ShapeEstimator
     from scan_ros.hardware.sim.config import SimRigConfig
@@ -71,7 +73,8 @@ def _make_loop(true, model_map, estimate: bool = False):
     controller = ShapeController(model_map, ShapeControllerConfig())
     estimator = ShapeEstimator(model_map.params) if estimate else None
     loop = ShapeLoop(rig, clock, controller, estimator, control_hz=CONTROL_HZ,
-                     camera_fps=20.0, camera_latency_s=0.1)
+                     camera_fps=20.0, camera_latency_s=0.1,
+                     tension_latency_s=tension_latency_s)
     loop.run(0.3)                       # the camera's first frames before the first goal
     return loop
 
@@ -89,10 +92,10 @@ def _timed(loop, cycle_s: list[float]) -> None:
     loop.controller.update = timed_update
 
 
-def shape_loop_figures() -> dict[str, float]:
+def shape_loop_figures(tension_latency_s: float = 0.0) -> dict[str, float]:
     true, model_map, true_map, loading = _loop_parts()
     cycle_s: list[float] = []
-    loop = _make_loop(true, model_map, estimate=True)
+    loop = _make_loop(true, model_map, estimate=True, tension_latency_s=tension_latency_s)
     _timed(loop, cycle_s)
     errors, settle = [], []
     goals = [a * DEG for a in (30, 60, 90, 120, 150, 120, 90, 60, 30)]
@@ -156,11 +159,23 @@ def demo_figures() -> dict[str, float]:
             'tip_targets_run_s': result.run_s}
 
 
+def late_tension_figures() -> dict[str, float]:
+    """The sinusoid again with every tension reading delivered 50 ms late (a busy PC):
+    ``shape_loop_sine_rms_late_tension_mm`` (1.7 mm before the stream was led by the
+    measured tension lag and its antagonist kept taut while unbending)."""
+    figures = shape_loop_figures(tension_latency_s=LATE_TENSION_S)
+    return {'shape_loop_sine_rms_late_tension_mm': figures['shape_loop_sine_rms_mm']}
+
+
+def loop_figures() -> dict[str, float]:
+    return {**shape_loop_figures(), **late_tension_figures()}
+
+
 def run() -> dict[str, float]:
-    return {**shape_loop_figures(), **demo_figures()}
+    return {**loop_figures(), **demo_figures()}
 
 
 if __name__ == '__main__':
-    figures = shape_loop_figures() if '--loop' in sys.argv[1:] else run()
+    figures = loop_figures() if '--loop' in sys.argv[1:] else run()
     for key, value in figures.items():
         print(f'{key:32s} {value:10.4g}')
