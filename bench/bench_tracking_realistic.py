@@ -4,6 +4,7 @@
     python bench/bench_tracking_realistic.py --split held_out --by material
     python bench/bench_tracking_realistic.py --set foreground=dark --frames DIR -v
     python bench/bench_tracking_realistic.py --jitter-um 1.5,3,5   # base point a little off
+    python bench/bench_tracking_realistic.py --split tune --stress all --by stress
 
 The set is rendered by ``scan_ros.hardware.camera.scene`` (independently of the tracker),
 calibrated with ``camera_calibrate`` on rendered checkerboards, and kept in a folder
@@ -19,6 +20,10 @@ mode: the fraction of frames tracked, the mean and max tip error over tracked fr
 number of tracked tips more than 1 mm off or not finite (a wrong tip published as good),
 and why the other frames were lost. ``calibration_floor`` is the error of the calibration
 alone at the true tip pixel: no tracker can do better on average.
+
+``--stress NAME,...`` (or ``all``) measures every frame once per stress instead, each a
+harder version of it (light, blur, noise, a moved or scaled image, clutter near the tip:
+see bench/tracking_stress.py); ``--by stress`` breaks the figures down by it.
 """
 
 from __future__ import annotations
@@ -35,10 +40,13 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from scan_ros.hardware.camera.scene import dataset  # noqa: E402
 from scan_ros.hardware.camera.scene.splits import SPLITS  # noqa: E402
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig  # noqa: E402
+
+import tracking_stress  # noqa: E402
 
 DEFAULT_FOLDER = Path(__file__).resolve().parent / '.cache' / 'realistic_frames'
 MODES = ('markerless', 'marker')
@@ -75,18 +83,23 @@ def reason_key(text: str) -> str:
     return re.sub(r'-?\d+(\.\d+)?', '#', text or 'no reason given')
 
 
-def measure_case(case: dataset.Case, mode: str, overrides: dict, calibration: str) -> dict:
+def measure_case(case: dataset.Case, mode: str, overrides: dict, calibration: str,
+                 stress: str = '') -> dict:
     cal = case.calibration if calibration == 'checkerboard' else case.two_point
     truth = np.asarray(case.truth['tip_m'])
     floor = float(np.linalg.norm(cal.pixels_to_plane(np.asarray([case.truth['tip_px']]))[0]
                                  - truth))
-    row = {'name': case.name, 'label': case.label, 'conditions': case.conditions,
+    row = {'name': case.name + (f' {stress}' if stress else ''), 'label': case.label,
+           'conditions': {**case.conditions, 'stress': stress or 'none'},
            'calibration_floor_m': floor}
+    image = case.image
+    if stress:
+        image, cal = tracking_stress.stressed(case, stress, cal)
     try:
         tracker = BackboneTracker(cal, config_for(case, mode, overrides))
         start = time.perf_counter()
         with np.errstate(all='ignore'):
-            res = tracker.measure(case.image)
+            res = tracker.measure(image)
         row['ms'] = 1000.0 * (time.perf_counter() - start)
     except Exception as exc:   # a crash on a frame is a finding, not the end of the run
         row.update(ok=False, reason=f'exception {type(exc).__name__}: {exc}')
@@ -143,17 +156,20 @@ def jittered(overrides: dict, jitter_um: tuple[float, ...]) -> list[dict]:
 
 
 def evaluate(folder: Path, splits: tuple[str, ...], overrides: dict,
-             calibration: str = 'checkerboard', jitter_um: tuple[float, ...] = ()) -> dict:
+             calibration: str = 'checkerboard', jitter_um: tuple[float, ...] = (),
+             stresses: tuple[str, ...] = ()) -> dict:
     """{split: {mode: (summary, rows)}}; with ``jitter_um`` every frame is measured once
-    more per base-point offset (see :func:`jittered`), each a row of its own."""
+    more per base-point offset (see :func:`jittered`), each a row of its own; with
+    ``stresses`` once per stress (bench/tracking_stress.py) instead of as rendered."""
     out: dict = {}
     cv2.setNumThreads(1)
     for split in splits:
         cases = frames(folder, split)
         out[split] = {}
         for mode in MODES:
-            rows = [measure_case(c, mode, o, calibration) for c in cases
-                    if in_mode(c, mode) for o in jittered(overrides, jitter_um)]
+            rows = [measure_case(c, mode, o, calibration, st) for c in cases
+                    if in_mode(c, mode) for o in jittered(overrides, jitter_um)
+                    for st in (stresses or ('',))]
             out[split][mode] = (summarise(rows), rows)
     return out
 
@@ -234,6 +250,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--jitter-um', metavar='D,D,...', default='',
                         help='measure every frame again with the base point moved by each of '
                         'these distances [um] (robustness of the checks; e.g. 1.5,3,5)')
+    parser.add_argument('--stress', metavar='NAME,...|all', default='',
+                        help='measure every frame once per stress instead (harder versions '
+                        'of it, see bench/tracking_stress.py: '
+                        f'{", ".join(tracking_stress.STRESSES)})')
     parser.add_argument('--json', action='store_true', help='print the summaries as JSON')
     parser.add_argument('-v', '--verbose', action='store_true', help='one line per frame')
     args = parser.parse_args(argv)
@@ -243,7 +263,14 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         raise SystemExit(f'--jitter-um {args.jitter_um!r}: expected numbers separated by '
                          'commas') from None
-    results = evaluate(args.frames, splits, _parse_set(args.set), args.calibration, jitter)
+    names = tuple(tracking_stress.STRESSES) if args.stress == 'all' else tuple(
+        v.strip() for v in args.stress.split(',') if v.strip())
+    unknown = [n for n in names if n not in tracking_stress.STRESSES]
+    if unknown:
+        raise SystemExit(f'--stress {",".join(unknown)}: unknown; expected some of '
+                         f'{", ".join(tracking_stress.STRESSES)} or all')
+    results = evaluate(args.frames, splits, _parse_set(args.set), args.calibration, jitter,
+                       names)
     if args.json:
         print(json.dumps({sp: {m: s for m, (s, _) in modes.items()}
                           for sp, modes in results.items()}, indent=1))

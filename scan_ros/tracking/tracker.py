@@ -197,6 +197,9 @@ class TipGate:
         return ACQUIRING, f'confirming a new track ({len(self.candidates)}/{self.confirm})'
 
 
+# the confidence factors that say whether a walk followed the tube (see _tip_confirmed)
+PATH_FACTORS = ('edge_contrast', 'width_steadiness', 'seen', 'fit', 'fit_kept', 'end_seen')
+
 # trust of a walk point in the curve fit, by how its profile placed it
 KIND_WEIGHT = {PAIR: 1.0, ANCHORED: 0.6, SINGLE: 0.4, BAND: 0.3}
 
@@ -210,7 +213,9 @@ class BackboneTracker:
     MAX_CURVATURE_M = 150.0   # sharpest bend the walk follows [rad/m] (215 deg/38 mm: 100)
     MARKER_ALONG = 0.03       # the marker within this share of the length of where it must be
     RECENTRE_AGREE = 0.1      # the two profiles at the tip agree within this share of D
-    TIP_ON_AXIS = 0.15        # an arc walk's tip: the tube's axis this close to it [D]
+    TIP_ON_AXIS = 0.15        # a tip on its own: the tube's axis this close to it [D]
+    CONFIRM_CONFIDENCE = 0.3  # ... and the walk's path factors at least this (else: agree)
+    WALKS_AGREE = 0.15        # the two profile walks' tips this close agree [D]
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
                  ) -> None:
@@ -293,13 +298,58 @@ class BackboneTracker:
         problem = self._check_frame(image)
         if problem:
             return self._lost(problem)
-        first = None
+        results = []
         for walk in self.walks:
             res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px))
-            if res.ok:
+            if res.ok and self._tip_confirmed(res):
                 return res
-            first = first or res
-        return self._by_arcs(image) or first
+            results.append(res)
+        passed = [r for r in results if r.ok]
+        if len(passed) == 2 and self._walks_agree(*passed):
+            return passed[0]
+        arcs = self._by_arcs(image)
+        if arcs is not None:
+            return arcs
+        if passed:
+            return self._unconfirmed(passed)
+        return results[0]
+
+    def _tip_confirmed(self, res: TrackResult) -> bool:
+        """Whether a profile walk's checked tip stands on its own: with a marker always
+        (the marker's own checks place it); without one the tube must be found on the
+        fitted axis at the tip by two cross profiles (within ``TIP_ON_AXIS`` of the
+        diameter), and the evidence that the walk followed the tube (the confidence
+        factors of the walk and the fit, ``PATH_FACTORS``; not those of the end face,
+        which only say how well the end confirms the length) must be at least
+        ``CONFIRM_CONFIDENCE``. Else the other profile walk must reach the same tip
+        (:meth:`_walks_agree`): a curve that leaves the tube sideways at the tip passes
+        the end check by itself, a walk placed off the axis (along a highlight or a rim)
+        shows no tube pair at the tip, and a walk diverted along a crossing cable that
+        comes back near the tip strays from its smooth curve and changes width."""
+        if res.used_marker:
+            return True
+        path = [v for k, v in res.factors.items() if k in PATH_FACTORS]
+        return bool(res.extra.get('tip_on_axis')) and min(path, default=0.0) >= \
+            self.CONFIRM_CONFIDENCE
+
+    def _walks_agree(self, a: TrackResult, b: TrackResult) -> bool:
+        """The two profile walks' tips within ``WALKS_AGREE`` diameters of each other."""
+        gap = float(np.linalg.norm(a.tip_m - b.tip_m))
+        return gap <= self.WALKS_AGREE * self.cfg.manipulator_diameter_m
+
+    def _unconfirmed(self, passed: list[TrackResult]) -> TrackResult:
+        """Lost: a profile walk's tip passed every check but is not confirmed."""
+        first = passed[0]
+        if len(passed) == 2:
+            gap = float(np.linalg.norm(passed[0].tip_m - passed[1].tip_m))
+            why = (f'the tip is not confirmed: the two walks\' tips are {1000 * gap:.2f} mm '
+                   'apart')
+        elif not first.extra.get('tip_on_axis'):
+            why = 'the tip is not confirmed: the tube is not found on the fitted axis there'
+        else:
+            why = ('the tip is not confirmed: the walk followed the tube with confidence '
+                   f'below {self.CONFIRM_CONFIDENCE:.2f} and no second walk reaches it')
+        return self._lost(why, first.trace, first.factors)
 
     def _by_arcs(self, image: np.ndarray) -> TrackResult | None:
         """The first arc-search walk's result that passes every check, with the tip
@@ -361,24 +411,25 @@ class BackboneTracker:
             factors['end_position'] = 1.0 - abs(end.end_m - length) / cfg.end_tolerance_m
         if end.problem:
             return self._lost(end.problem, trace, factors)
-        lateral = self._lateral_at_tip(image, curve, strict=confirm_tip)
-        if lateral is None or (confirm_tip and abs(lateral) > self.TIP_ON_AXIS * diameter):
+        lateral = self._lateral_at_tip(image, curve)
+        on_axis = lateral is not None and abs(lateral) <= self.TIP_ON_AXIS * diameter
+        if confirm_tip and not on_axis:
             return self._lost('the tube is not found on the fitted axis at the tip', trace,
                               factors)
-        res = self._result(curve, length, bridged, trace, False, factors, lateral)
+        res = self._result(curve, length, bridged, trace, False, factors, lateral or 0.0)
         res.extra['end_offset_m'] = end.end_m - length
+        res.extra['tip_on_axis'] = on_axis
         return res
 
-    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline, strict: bool = False
-                        ) -> float | None:
+    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline) -> float | None:
         """How far the tube's axis lies beside the fitted curve at the tip [m, along the
         curve's left normal], from two cross profiles 0.6 and 1.2 diameters before it.
 
         The curve is fitted to the whole walk, and where the walk ran a little off the axis
         over a stretch (a white tube over a white ruler, a curl) it carries that sideways
         into the tip. The profiles there must each find a pair of edges at the tube's
-        calibrated width and agree with each other; else the curve is kept (0), or, if
-        ``strict``, None (the tip is not confirmed on the axis).
+        calibrated width and agree with each other; else None (the tip is not confirmed on
+        the axis, and the curve's own point is kept).
         """
         d = self.cfg.manipulator_diameter_m
         prof = self.tracer.profiler
@@ -393,13 +444,13 @@ class BackboneTracker:
             wpx = self.scale.width_px(d, a[0], a[1], e[0], e[1])
             hit = prof.find(v, k0, k1, wpx, 0.3 * wpx)
             if hit is None or hit.kind not in (PAIR, ANCHORED):
-                return None if strict else 0.0
+                return None
             centres.append(a + hit.offset_px * np.array([-e[1], e[0]]))
         q = self.cal.pixels_to_plane(np.array(centres))
         normal = curve.normals(t[::2])
         offsets = [float((q[i] - p[2 * i]) @ normal[i]) for i in range(2)]
         if abs(offsets[0] - offsets[1]) > self.RECENTRE_AGREE * d:
-            return None if strict else 0.0
+            return None
         return 0.5 * (offsets[0] + offsets[1])
 
     # --- the curve ----------------------------------------------------------------------
