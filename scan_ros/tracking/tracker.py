@@ -216,6 +216,7 @@ class BackboneTracker:
     TIP_ON_AXIS = 0.15        # a tip on its own: the tube's axis this close to it [D]
     CONFIRM_CONFIDENCE = 0.3  # ... and the walk's path factors at least this (else: agree)
     WALKS_AGREE = 0.15        # the two profile walks' tips this close agree [D]
+    END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
                  ) -> None:
@@ -329,7 +330,9 @@ class BackboneTracker:
         if res.used_marker:
             return True
         path = [v for k, v in res.factors.items() if k in PATH_FACTORS]
-        return bool(res.extra.get('tip_on_axis')) and min(path, default=0.0) >= \
+        ends = res.extra.get('end_lines_m') or [np.inf]
+        square = max(ends) - min(ends) <= self.END_SQUARE * self.cfg.manipulator_diameter_m
+        return (bool(res.extra.get('tip_on_axis')) or square) and min(path, default=0.0) >= \
             self.CONFIRM_CONFIDENCE
 
     def _walks_agree(self, a: TrackResult, b: TrackResult) -> bool:
@@ -419,6 +422,8 @@ class BackboneTracker:
         res = self._result(curve, length, bridged, trace, False, factors, lateral or 0.0)
         res.extra['end_offset_m'] = end.end_m - length
         res.extra['tip_on_axis'] = on_axis
+        res.extra['end_lines_m'] = [e - length for e in end.line_ends_m]
+        res.extra['end_levels'] = list(end.line_levels)
         return res
 
     def _lateral_at_tip(self, image: np.ndarray, curve: Centreline) -> float | None:
