@@ -131,3 +131,18 @@ def test_a_square_end_face_confirms_a_tip_the_cross_profiles_miss(monkeypatch):
     assert tracker._tip_confirmed(res)
     off = tracker._from_trace(image, _drifted(tracker, trace, 0.45))
     assert off.ok and not tracker._tip_confirmed(off)
+
+
+def test_a_walk_of_middling_evidence_needs_both_the_axis_and_a_square_end():
+    """Between CONFIRM_CONFIDENCE and CONFIRM_STRONG the walk's tip needs both witnesses
+    at the tip (a walk diverted along a crossing rod to the rod's own square-cut end finds
+    a tube-wide pair on its axis there, but meets the end at an angle)."""
+    tracker, _, image, trace = _scene()
+    middling = tracker._from_trace(image, _coasted(trace, 6))
+    assert middling.ok and middling.extra['tip_on_axis'], middling.reason
+    assert tracker.CONFIRM_CONFIDENCE <= middling.factors['seen'] < tracker.CONFIRM_STRONG
+    strong = tracker._from_trace(image, trace)
+    assert tracker._tip_confirmed(middling) and tracker._tip_confirmed(strong)
+    tracker.END_SQUARE = -1.0           # no end face counts as square
+    assert not tracker._tip_confirmed(middling)
+    assert tracker._tip_confirmed(strong)

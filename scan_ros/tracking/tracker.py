@@ -216,6 +216,7 @@ class BackboneTracker:
     TIP_ON_AXIS = 0.15        # a tip on its own: the tube's axis this close to it [D]
     CONFIRM_CONFIDENCE = 0.3  # ... and the walk's path factors at least this (else: agree)
     WALKS_AGREE = 0.15        # the two profile walks' tips this close agree [D]
+    CONFIRM_STRONG = 0.5      # from this on, on the axis or a square end is enough
     END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
@@ -329,11 +330,13 @@ class BackboneTracker:
         comes back near the tip strays from its smooth curve and changes width."""
         if res.used_marker:
             return True
-        path = [v for k, v in res.factors.items() if k in PATH_FACTORS]
+        path = min((v for k, v in res.factors.items() if k in PATH_FACTORS), default=0.0)
         ends = res.extra.get('end_lines_m') or [np.inf]
         square = max(ends) - min(ends) <= self.END_SQUARE * self.cfg.manipulator_diameter_m
-        return (bool(res.extra.get('tip_on_axis')) or square) and min(path, default=0.0) >= \
-            self.CONFIRM_CONFIDENCE
+        on_axis = bool(res.extra.get('tip_on_axis'))
+        if path >= self.CONFIRM_STRONG:
+            return on_axis or square
+        return path >= self.CONFIRM_CONFIDENCE and on_axis and square
 
     def _walks_agree(self, a: TrackResult, b: TrackResult) -> bool:
         """The two profile walks' tips within ``WALKS_AGREE`` diameters of each other."""
