@@ -42,11 +42,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import tracking_stress  # noqa: E402
+
 from scan_ros.hardware.camera.scene import dataset  # noqa: E402
 from scan_ros.hardware.camera.scene.splits import SPLITS  # noqa: E402
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig  # noqa: E402
-
-import tracking_stress  # noqa: E402
 
 DEFAULT_FOLDER = Path(__file__).resolve().parent / '.cache' / 'realistic_frames'
 MODES = ('markerless', 'marker')

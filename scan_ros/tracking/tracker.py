@@ -10,7 +10,10 @@ that fails too, two walks that search whole arcs segment by segment (:mod:`.arc_
 are tried in turn, and their result must also have the tube found on the fitted axis at
 the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter): their points are
 placed less precisely, and a curve that leaves the tube sideways at the tip can pass the
-end check by itself. It checks every result before it is reported:
+end check by itself. Without a marker a profile walk's tip is taken only when it is
+confirmed (``_tip_confirmed``: on the axis, a square end face, or both, by how strongly the
+walk's own evidence says it followed the tube), or when both profile walks reach it. It
+checks every result before it is reported:
 
 * the walk must have seen the tube to within ``max_end_gap_m`` of the tip, with at most
   ``max_gap_m`` hidden on the way, and the fitted curve must follow what it saw (no point
@@ -213,10 +216,10 @@ class BackboneTracker:
     MAX_CURVATURE_M = 150.0   # sharpest bend the walk follows [rad/m] (215 deg/38 mm: 100)
     MARKER_ALONG = 0.03       # the marker within this share of the length of where it must be
     RECENTRE_AGREE = 0.1      # the two profiles at the tip agree within this share of D
-    TIP_ON_AXIS = 0.15        # a tip on its own: the tube's axis this close to it [D]
-    CONFIRM_CONFIDENCE = 0.3  # ... and the walk's path factors at least this (else: agree)
+    TIP_ON_AXIS = 0.15        # a tip on the tube's axis: the axis this close to it [D]
+    CONFIRM_CONFIDENCE = 0.3  # a walk's path evidence below this: its tip needs the other
+    CONFIRM_STRONG = 0.5      # ... below this: on the axis and a square end; else either
     WALKS_AGREE = 0.15        # the two profile walks' tips this close agree [D]
-    CONFIRM_STRONG = 0.5      # from this on, on the axis or a square end is enough
     END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
@@ -317,17 +320,20 @@ class BackboneTracker:
         return results[0]
 
     def _tip_confirmed(self, res: TrackResult) -> bool:
-        """Whether a profile walk's checked tip stands on its own: with a marker always
-        (the marker's own checks place it); without one the tube must be found on the
-        fitted axis at the tip by two cross profiles (within ``TIP_ON_AXIS`` of the
-        diameter), and the evidence that the walk followed the tube (the confidence
-        factors of the walk and the fit, ``PATH_FACTORS``; not those of the end face,
-        which only say how well the end confirms the length) must be at least
-        ``CONFIRM_CONFIDENCE``. Else the other profile walk must reach the same tip
-        (:meth:`_walks_agree`): a curve that leaves the tube sideways at the tip passes
-        the end check by itself, a walk placed off the axis (along a highlight or a rim)
-        shows no tube pair at the tip, and a walk diverted along a crossing cable that
-        comes back near the tip strays from its smooth curve and changes width."""
+        """Whether a profile walk's checked tip stands on its own. With a marker always
+        (the marker's own checks place it). Without one, two witnesses at the tip: the
+        tube found on the fitted axis by two cross profiles (within ``TIP_ON_AXIS`` of the
+        diameter), and a square end face (the end check's three lines along the tube see
+        it end within ``END_SQUARE`` of the diameter of each other: all on the tube across
+        its width, the curve along its axis). How many are needed goes by the evidence
+        that the walk followed the tube on the way (the smallest of its ``PATH_FACTORS``,
+        not those of the end face, which only say how well the end confirms the length):
+        from ``CONFIRM_STRONG`` on one, from ``CONFIRM_CONFIDENCE`` on both, below it
+        none will do. An unconfirmed tip needs the other profile walk to reach the same
+        place (:meth:`_walks_agree`). A curve that leaves the tube sideways at the tip
+        passes the end check by itself, a walk placed off the axis (along a highlight or
+        a rim) shows no tube pair at the tip, and a walk diverted along a crossing rod or
+        cable strays from its smooth curve and can end at the rod's own cut end."""
         if res.used_marker:
             return True
         path = min((v for k, v in res.factors.items() if k in PATH_FACTORS), default=0.0)
