@@ -146,3 +146,22 @@ def test_a_walk_of_middling_evidence_needs_both_the_axis_and_a_square_end():
     tracker.END_SQUARE = -1.0           # no end face counts as square
     assert not tracker._tip_confirmed(middling)
     assert tracker._tip_confirmed(strong)
+
+
+def test_an_arc_walk_reaching_the_same_place_confirms_a_tip():
+    """The second profile walk loses the tube; an arc walk whose checked tip is not on the
+    axis by itself but lies where the first walk's is confirms it (two walks of different
+    kinds reaching the same tip); one that lies elsewhere does not."""
+    tracker, _, image, trace = _scene()
+    off = _drifted(tracker, trace, 0.45)
+    alone = tracker._from_trace(image, off)
+    assert alone.ok and not tracker._tip_confirmed(alone)
+    short = Trace(trace.points_px[:6], trace.measured[:6], trace.kinds[:6], stop='lost')
+    assert not tracker._from_trace(image, short).ok
+    tracker.walks = (_Fixed(off), _Fixed(short))
+    tracker.arc_walks = (_Fixed(_drifted(tracker, trace, 0.45 * 1.1)),)
+    res = tracker.measure(image)
+    assert res.ok and np.allclose(res.tip_m, alone.tip_m)
+    tracker.arc_walks = (_Fixed(_drifted(tracker, trace, 0.6, -1.0)),)
+    res = tracker.measure(image)
+    assert not res.ok and res.reason.startswith('the tip is not confirmed')

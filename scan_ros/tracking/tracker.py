@@ -295,10 +295,13 @@ class BackboneTracker:
         """One frame on its own (no temporal checks).
 
         The walk with the calibrated width goes first; if what it saw does not pass every
-        check, the walk that keeps the tube's seen width is tried, then the arc-search
-        walks, and the first result that passes them all is taken (the same fit and checks
-        judge every walk; the arc walks' tips must also be confirmed on the axis). A frame
-        no walk gives a checked tip for is lost with the first walk's reason.
+        check, or its tip is not confirmed (:meth:`_tip_confirmed`), the walk that keeps
+        the tube's seen width is tried, then the arc-search walks; the first result that
+        passes every check and is confirmed is taken (the same fit and checks judge every
+        walk; an arc walk's tip must be on the axis). A profile walk's unconfirmed tip is
+        taken when another walk's checked tip, the other profile walk's or an arc walk's,
+        lies at the same place (:meth:`_walks_agree`). A frame no walk gives a checked tip
+        for is lost with the first walk's reason.
         """
         problem = self._check_frame(image)
         if problem:
@@ -312,9 +315,12 @@ class BackboneTracker:
         passed = [r for r in results if r.ok]
         if len(passed) == 2 and self._walks_agree(*passed):
             return passed[0]
-        arcs = self._by_arcs(image)
+        arcs, others = self._by_arcs(image)
         if arcs is not None:
             return arcs
+        for res in passed:
+            if any(self._walks_agree(res, other) for other in others):
+                return res
         if passed:
             return self._unconfirmed(passed)
         return results[0]
@@ -363,17 +369,20 @@ class BackboneTracker:
                    f'below {self.CONFIRM_CONFIDENCE:.2f} and no second walk reaches it')
         return self._lost(why, first.trace, first.factors)
 
-    def _by_arcs(self, image: np.ndarray) -> TrackResult | None:
+    def _by_arcs(self, image: np.ndarray) -> tuple[TrackResult | None, list[TrackResult]]:
         """The first arc-search walk's result that passes every check, with the tip
         confirmed on the tube's axis by cross profiles (their points are placed less
         precisely than the profile walks', and a curve that leaves the tube sideways at the
-        tip can pass the end check by itself); None if neither does."""
+        tip can pass the end check by itself), or None; and the arc results that pass every
+        check but that one (witnesses for a profile walk's tip, see :meth:`measure`)."""
+        others = []
         for walk in self.arc_walks:
-            res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px),
-                                   confirm_tip=True)
+            res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px))
+            if res.ok and (res.used_marker or res.extra.get('tip_on_axis')):
+                return res, others
             if res.ok:
-                return res
-        return None
+                others.append(res)
+        return None, others
 
     def _from_trace(self, image: np.ndarray, trace: Trace, confirm_tip: bool = False
                     ) -> TrackResult:
