@@ -10,7 +10,8 @@ pixels move, on its calibration too, as a user calibrating that camera would get
   as large), each with the calibration moved and scaled with it;
 * clutter near the tip, drawn from the ground truth: ``blobs`` (six marker-coloured dots of
   the marker's size on the background 2.5 to 8 mm from the tip, none within 1.2 diameters
-  of the tube; red without a marker), ``rod_side`` (a bar of the tube's colour and width
+  of the tube; red without a marker), ``mat`` (the background tinted to the marker's colour
+  with grid lines of it every 10 mm, a cutting mat; the tube left alone), ``rod_side`` (a bar of the tube's colour and width
   beside the last 8 mm, 0.6 diameters off its side, and on 4 mm past the tip),
   ``rod_ahead`` (one starting 1.5 diameters past the tip, 20 deg off the tip's direction),
   ``rod_cross`` (one crossing the tube 5 mm before the tip at 60 deg).
@@ -173,6 +174,28 @@ def _blobs(case, cal: PlaneCalibration) -> Stressed:
     return _paint(case.image, mask, bgr.astype(float)), cal
 
 
+def _mat(case, cal: PlaneCalibration) -> Stressed:
+    """The background tinted towards the marker's colour (red without one), with grid lines
+    of it every 10 mm (a cutting mat of the marker's colour); the tube is left alone."""
+    colour_name = case.tracker.get('marker_color', 'none')
+    colour_name = colour_name if colour_name in MARKER_HUE_DEG else 'red'
+    hue = MARKER_HUE_DEG[colour_name] / 2.0
+    h, w = case.image.shape[:2]
+    bb = np.asarray(case.truth['backbone_m'], float)
+    tube = np.zeros((h, w), np.uint8)
+    pts = cal.plane_to_pixels(bb)
+    ppm = cal.px_per_m(bb[len(bb) // 2])
+    cv2.polylines(tube, [np.round(pts).astype(np.int32)], False, 255,
+                  int(np.ceil(1.4 * 0.0032 * ppm)))
+    xs, zs = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    plane = cal.pixels_to_plane(np.column_stack([xs.ravel(), zs.ravel()])).reshape(h, w, 2)
+    grid = (np.abs(((plane + 0.005) % 0.010) - 0.005) < 0.0004).any(axis=2)
+    bgr = cv2.cvtColor(np.uint8([[[hue, 200, 170]]]), cv2.COLOR_HSV2BGR)[0, 0].astype(float)
+    alpha = np.where(grid, 0.8, 0.35).astype(np.float32)
+    alpha[tube > 0] = 0.0
+    return _paint(case.image, alpha, bgr), cal
+
+
 def _photo(f: Callable[[np.ndarray], np.ndarray]) -> Callable:
     return lambda case, cal: (f(case.image), cal)
 
@@ -192,6 +215,7 @@ STRESSES: dict[str, Callable] = {
     'shift': _shift,
     'scale': _scale,
     'blobs': _blobs,
+    'mat': _mat,
     'rod_side': _rod('rod_side'),
     'rod_ahead': _rod('rod_ahead'),
     'rod_cross': _rod('rod_cross'),

@@ -165,3 +165,26 @@ def test_an_arc_walk_reaching_the_same_place_confirms_a_tip():
     tracker.arc_walks = (_Fixed(_drifted(tracker, trace, 0.6, -1.0)),)
     res = tracker.measure(image)
     assert not res.ok and res.reason.startswith('the tip is not confirmed')
+
+
+def test_an_arc_tip_whose_end_lines_disagree_is_not_taken(monkeypatch):
+    """An arc walk's tip must be on the axis and its end face seen nearly square: the end
+    check's lines along the tube ending ARC_END_SPREAD diameters or more apart say the curve
+    crosses something that ends (a dot, a mat's grid line) rather than the tube's end face."""
+    tracker, shape, image, trace = _scene()
+    short = Trace(trace.points_px[:6], trace.measured[:6], trace.kinds[:6], stop='lost')
+    tracker.walks = (_Fixed(short), _Fixed(short))
+    res = tracker.measure(image)
+    assert res.ok and _err(res, shape) < 0.2e-3          # an arc walk's tip
+    d = tracker.cfg.manipulator_diameter_m
+    measured = tracker._from_trace
+
+    def spread_ends(image, trace, confirm_tip=False):
+        res = measured(image, trace, confirm_tip)
+        if res.ok:
+            res.extra['end_lines_m'] = [0.0, 0.3 * d, -0.3 * d]
+        return res
+
+    monkeypatch.setattr(tracker, '_from_trace', spread_ends)
+    res = tracker.measure(image)
+    assert not res.ok and res.tip_m is None

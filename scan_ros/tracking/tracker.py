@@ -8,9 +8,10 @@ that walk fails a check below, a second walk that keeps the width the tube is se
 (:mod:`.seen_width_walk`) is fitted and checked the same way, and taken if it passes; if
 that fails too, two walks that search whole arcs segment by segment (:mod:`.arc_search`)
 are tried in turn, and their result must also have the tube found on the fitted axis at
-the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter): their points are
-placed less precisely, and a curve that leaves the tube sideways at the tip can pass the
-end check by itself. Without a marker a profile walk's tip is taken only when it is
+the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter), with the end check's
+lines along the tube ending within ``ARC_END_SPREAD`` diameters of each other: their points
+are placed less precisely, and a curve that leaves the tube sideways at the tip, or crosses
+something that ends there, can pass the end check by itself. Without a marker a profile walk's tip is taken only when it is
 confirmed (``_tip_confirmed``: on the axis, a square end face, or both, by how strongly the
 walk's own evidence says it followed the tube), or when both profile walks reach it. It
 checks every result before it is reported:
@@ -220,6 +221,7 @@ class BackboneTracker:
     CONFIRM_CONFIDENCE = 0.3  # a walk's path evidence below this: its tip needs the other
     CONFIRM_STRONG = 0.5      # ... below this: on the axis and a square end; else either
     WALKS_AGREE = 0.15        # the two profile walks' tips this close agree [D]
+    ARC_END_SPREAD = 0.5      # an arc walk's end lines end at most this far apart [D]
     END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
@@ -350,6 +352,11 @@ class BackboneTracker:
             return on_axis or square
         return path >= self.CONFIRM_CONFIDENCE and on_axis and square
 
+    def _end_spread(self, res: TrackResult) -> float:
+        """How far apart the end check's lines along the tube saw it end [D]."""
+        ends = res.extra.get('end_lines_m') or [np.inf]
+        return (max(ends) - min(ends)) / self.cfg.manipulator_diameter_m
+
     def _walks_agree(self, a: TrackResult, b: TrackResult) -> bool:
         """The two profile walks' tips within ``WALKS_AGREE`` diameters of each other."""
         gap = float(np.linalg.norm(a.tip_m - b.tip_m))
@@ -371,14 +378,17 @@ class BackboneTracker:
 
     def _by_arcs(self, image: np.ndarray) -> tuple[TrackResult | None, list[TrackResult]]:
         """The first arc-search walk's result that passes every check, with the tip
-        confirmed on the tube's axis by cross profiles (their points are placed less
-        precisely than the profile walks', and a curve that leaves the tube sideways at the
-        tip can pass the end check by itself), or None; and the arc results that pass every
-        check but that one (witnesses for a profile walk's tip, see :meth:`measure`)."""
+        confirmed on the tube's axis by cross profiles and the end face seen across the
+        tube (the end lines within ``ARC_END_SPREAD`` of the diameter of each other; their
+        points are placed less precisely than the profile walks', and a curve that leaves
+        the tube sideways at the tip, or crosses something that ends there, can pass the
+        end check by itself), or None; and the arc results that pass every check but
+        these (witnesses for a profile walk's tip, see :meth:`measure`)."""
         others = []
         for walk in self.arc_walks:
             res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px))
-            if res.ok and (res.used_marker or res.extra.get('tip_on_axis')):
+            if res.ok and (res.used_marker or (res.extra.get('tip_on_axis') and
+                                               self._end_spread(res) <= self.ARC_END_SPREAD)):
                 return res, others
             if res.ok:
                 others.append(res)
