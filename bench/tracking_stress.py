@@ -11,8 +11,9 @@ pixels move, on its calibration too, as a user calibrating that camera would get
 * clutter near the tip, drawn from the ground truth: ``blobs`` (six marker-coloured dots of
   the marker's size on the background 2.5 to 8 mm from the tip, none within 1.2 diameters
   of the tube; red without a marker), ``mat`` (the background tinted to the marker's colour
-  with grid lines of it every 10 mm, a cutting mat; the tube left alone), ``rod_side`` (a bar of the tube's colour and width
-  beside the last 8 mm, 0.6 diameters off its side, and on 4 mm past the tip),
+  with grid lines of it every 10 mm, a cutting mat; the tube left alone), ``rod_side`` (a
+  bar of the tube's colour and width beside the last 8 mm, 0.6 diameters off its side, and
+  on 4 mm past the tip),
   ``rod_ahead`` (one starting 1.5 diameters past the tip, 20 deg off the tip's direction),
   ``rod_cross`` (one crossing the tube 5 mm before the tip at 60 deg).
 

@@ -11,9 +11,10 @@ are tried in turn, and their result must also have the tube found on the fitted 
 the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter), with the end check's
 lines along the tube ending within ``ARC_END_SPREAD`` diameters of each other: their points
 are placed less precisely, and a curve that leaves the tube sideways at the tip, or crosses
-something that ends there, can pass the end check by itself. Without a marker a profile walk's tip is taken only when it is
-confirmed (``_tip_confirmed``: on the axis, a square end face, or both, by how strongly the
-walk's own evidence says it followed the tube), or when both profile walks reach it. It
+something that ends there, can pass the end check by itself. Without a marker a profile
+walk's tip is taken only when it is confirmed (``_tip_confirmed``: on the axis, a square
+end face, or both, by how strongly the walk's own evidence says it followed the tube), or
+when another walk reaches it too. It
 checks every result before it is reported:
 
 * the walk must have seen the tube to within ``max_end_gap_m`` of the tip, with at most
