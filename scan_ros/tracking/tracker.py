@@ -14,8 +14,7 @@ are placed less precisely, and a curve that leaves the tube sideways at the tip,
 something that ends there, can pass the end check by itself. Without a marker a profile
 walk's tip is taken only when it is confirmed (``_tip_confirmed``: on the axis, a square
 end face, or both, by how strongly the walk's own evidence says it followed the tube), or
-when another walk reaches it too. It
-checks every result before it is reported:
+when another walk reaches it too. It checks every result before it is reported:
 
 * the walk must have seen the tube to within ``max_end_gap_m`` of the tip, with at most
   ``max_gap_m`` hidden on the way, and the fitted curve must follow what it saw (no point
