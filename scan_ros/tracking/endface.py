@@ -34,8 +34,7 @@ class EndCheck:
     end_m: float | None           # arc length where the tube ends (None: not found)
     contrast: float               # the lines' contrast on the tube [grey levels]
     problem: str = ''             # why it does not confirm the tip ('' if it does)
-    line_ends_m: tuple = ()       # where each inner line (INNER) saw the tube end
-    line_levels: tuple = ()       # each inner line's contrast on the tube [grey levels]
+    line_ends_m: tuple = ()       # arc length where each inner line (INNER) saw it end
 
 
 def check_end(image: np.ndarray, cal: PlaneCalibration, curve: Centreline, diameter_m: float,
@@ -88,9 +87,8 @@ def check_end(image: np.ndarray, cal: PlaneCalibration, curve: Centreline, diame
         levels.append(level / np.sqrt(channels))
     end_idx = median(ends)
     end_m = float(s[0] + end_idx * ds)
-    res = EndCheck(end_m, float(min(levels)), line_ends_m=tuple(float(s[0] + j * ds)
-                                                                 for j in ends),
-                   line_levels=tuple(levels))
+    res = EndCheck(end_m, float(min(levels)),
+                   line_ends_m=tuple(float(s[0] + j * ds) for j in ends))
     off = end_m - length
     if off > tolerance_m:
         res.problem = (f'the tube runs on {1000 * off:.2f} mm past where its length puts the '

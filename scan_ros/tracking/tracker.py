@@ -220,7 +220,7 @@ class BackboneTracker:
     TIP_ON_AXIS = 0.15        # a tip on the tube's axis: the axis this close to it [D]
     CONFIRM_CONFIDENCE = 0.3  # a walk's path evidence below this: its tip needs the other
     CONFIRM_STRONG = 0.5      # ... below this: on the axis and a square end; else either
-    WALKS_AGREE = 0.15        # the two profile walks' tips this close agree [D]
+    WALKS_AGREE = 0.15        # two walks' tips this close agree [D]
     ARC_END_SPREAD = 0.5      # an arc walk's end lines end at most this far apart [D]
     END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
 
@@ -337,28 +337,42 @@ class BackboneTracker:
         that the walk followed the tube on the way (the smallest of its ``PATH_FACTORS``,
         not those of the end face, which only say how well the end confirms the length):
         from ``CONFIRM_STRONG`` on one, from ``CONFIRM_CONFIDENCE`` on both, below it
-        none will do. An unconfirmed tip needs the other profile walk to reach the same
-        place (:meth:`_walks_agree`). A curve that leaves the tube sideways at the tip
-        passes the end check by itself, a walk placed off the axis (along a highlight or
-        a rim) shows no tube pair at the tip, and a walk diverted along a crossing rod or
-        cable strays from its smooth curve and can end at the rod's own cut end."""
+        none will do. An unconfirmed tip needs another walk (the other profile walk or an
+        arc walk) to reach the same place (:meth:`_walks_agree`). A curve that leaves the
+        tube sideways at the tip passes the end check by itself, a walk placed off the axis
+        (along a highlight or a rim) shows no tube pair at the tip, and a walk diverted
+        along a crossing rod or cable strays from its smooth curve and can end at the rod's
+        own cut end."""
+        return not self._unconfirmed_why(res)
+
+    def _unconfirmed_why(self, res: TrackResult) -> str:
+        """Why :meth:`_tip_confirmed` does not confirm the tip ('' if it does)."""
         if res.used_marker:
-            return True
+            return ''
         path = min((v for k, v in res.factors.items() if k in PATH_FACTORS), default=0.0)
-        ends = res.extra.get('end_lines_m') or [np.inf]
-        square = max(ends) - min(ends) <= self.END_SQUARE * self.cfg.manipulator_diameter_m
+        square = self._end_spread(res) <= self.END_SQUARE
         on_axis = bool(res.extra.get('tip_on_axis'))
-        if path >= self.CONFIRM_STRONG:
-            return on_axis or square
-        return path >= self.CONFIRM_CONFIDENCE and on_axis and square
+        if path < self.CONFIRM_CONFIDENCE:
+            return (f'the walk followed the tube with confidence below '
+                    f'{self.CONFIRM_CONFIDENCE:.2f}')
+        if path >= self.CONFIRM_STRONG and (on_axis or square):
+            return ''
+        if on_axis and square:
+            return ''
+        if not on_axis:
+            return 'the tube is not found on the fitted axis there'
+        return (f'the end face is not seen square across the tube (the walk followed it '
+                f'with confidence below {self.CONFIRM_STRONG:.2f})')
 
     def _end_spread(self, res: TrackResult) -> float:
         """How far apart the end check's lines along the tube saw it end [D]."""
-        ends = res.extra.get('end_lines_m') or [np.inf]
+        ends = res.extra.get('end_lines_m')
+        if not ends:
+            return np.inf
         return (max(ends) - min(ends)) / self.cfg.manipulator_diameter_m
 
     def _walks_agree(self, a: TrackResult, b: TrackResult) -> bool:
-        """The two profile walks' tips within ``WALKS_AGREE`` diameters of each other."""
+        """Two walks' tips within ``WALKS_AGREE`` diameters of each other."""
         gap = float(np.linalg.norm(a.tip_m - b.tip_m))
         return gap <= self.WALKS_AGREE * self.cfg.manipulator_diameter_m
 
@@ -367,14 +381,10 @@ class BackboneTracker:
         first = passed[0]
         if len(passed) == 2:
             gap = float(np.linalg.norm(passed[0].tip_m - passed[1].tip_m))
-            why = (f'the tip is not confirmed: the two walks\' tips are {1000 * gap:.2f} mm '
-                   'apart')
-        elif not first.extra.get('tip_on_axis'):
-            why = 'the tip is not confirmed: the tube is not found on the fitted axis there'
+            why = f'the two walks\' tips are {1000 * gap:.2f} mm apart'
         else:
-            why = ('the tip is not confirmed: the walk followed the tube with confidence '
-                   f'below {self.CONFIRM_CONFIDENCE:.2f} and no second walk reaches it')
-        return self._lost(why, first.trace, first.factors)
+            why = self._unconfirmed_why(first) + ', and no other walk reaches the tip'
+        return self._lost(f'the tip is not confirmed: {why}', first.trace, first.factors)
 
     def _by_arcs(self, image: np.ndarray) -> tuple[TrackResult | None, list[TrackResult]]:
         """The first arc-search walk's result that passes every check, with the tip
@@ -451,7 +461,6 @@ class BackboneTracker:
         res.extra['end_offset_m'] = end.end_m - length
         res.extra['tip_on_axis'] = on_axis
         res.extra['end_lines_m'] = [e - length for e in end.line_ends_m]
-        res.extra['end_levels'] = list(end.line_levels)
         return res
 
     def _lateral_at_tip(self, image: np.ndarray, curve: Centreline) -> float | None:
