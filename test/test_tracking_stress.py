@@ -4,7 +4,7 @@ scale) the calibration moves with them, so the truth stays where it was in the p
 
 from __future__ import annotations
 
-import sys
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +13,11 @@ import pytest
 from scan_ros.hardware.camera.scene import dataset
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'bench'))
-import tracking_stress  # noqa: E402
+# a file of bench/ (not a package): loaded by its path, as bench/bench.py loads the benches
+_SPEC = importlib.util.spec_from_file_location(
+    'tracking_stress', Path(__file__).resolve().parent.parent / 'bench' / 'tracking_stress.py')
+tracking_stress = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(tracking_stress)
 
 
 @pytest.fixture(scope='module')
