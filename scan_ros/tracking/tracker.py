@@ -8,9 +8,13 @@ that walk fails a check below, a second walk that keeps the width the tube is se
 (:mod:`.seen_width_walk`) is fitted and checked the same way, and taken if it passes; if
 that fails too, two walks that search whole arcs segment by segment (:mod:`.arc_search`)
 are tried in turn, and their result must also have the tube found on the fitted axis at
-the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter): their points are
-placed less precisely, and a curve that leaves the tube sideways at the tip can pass the
-end check by itself. It checks every result before it is reported:
+the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter), with the end check's
+lines along the tube ending within ``ARC_END_SPREAD`` diameters of each other: their points
+are placed less precisely, and a curve that leaves the tube sideways at the tip, or crosses
+something that ends there, can pass the end check by itself. Without a marker a profile
+walk's tip is taken only when it is confirmed (``_tip_confirmed``: on the axis, a square
+end face, or both, by how strongly the walk's own evidence says it followed the tube), or
+when another walk reaches it too. It checks every result before it is reported:
 
 * the walk must have seen the tube to within ``max_end_gap_m`` of the tip, with at most
   ``max_gap_m`` hidden on the way, and the fitted curve must follow what it saw (no point
@@ -197,6 +201,9 @@ class TipGate:
         return ACQUIRING, f'confirming a new track ({len(self.candidates)}/{self.confirm})'
 
 
+# the confidence factors that say whether a walk followed the tube (see _tip_confirmed)
+PATH_FACTORS = ('edge_contrast', 'width_steadiness', 'seen', 'fit', 'fit_kept', 'end_seen')
+
 # trust of a walk point in the curve fit, by how its profile placed it
 KIND_WEIGHT = {PAIR: 1.0, ANCHORED: 0.6, SINGLE: 0.4, BAND: 0.3}
 
@@ -210,7 +217,12 @@ class BackboneTracker:
     MAX_CURVATURE_M = 150.0   # sharpest bend the walk follows [rad/m] (215 deg/38 mm: 100)
     MARKER_ALONG = 0.03       # the marker within this share of the length of where it must be
     RECENTRE_AGREE = 0.1      # the two profiles at the tip agree within this share of D
-    TIP_ON_AXIS = 0.15        # an arc walk's tip: the tube's axis this close to it [D]
+    TIP_ON_AXIS = 0.15        # a tip on the tube's axis: the axis this close to it [D]
+    CONFIRM_CONFIDENCE = 0.3  # a walk's path evidence below this: its tip needs the other
+    CONFIRM_STRONG = 0.5      # ... below this: on the axis and a square end; else either
+    WALKS_AGREE = 0.15        # two walks' tips this close agree [D]
+    ARC_END_SPREAD = 0.5      # an arc walk's end lines end at most this far apart [D]
+    END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
                  ) -> None:
@@ -285,33 +297,112 @@ class BackboneTracker:
         """One frame on its own (no temporal checks).
 
         The walk with the calibrated width goes first; if what it saw does not pass every
-        check, the walk that keeps the tube's seen width is tried, then the arc-search
-        walks, and the first result that passes them all is taken (the same fit and checks
-        judge every walk; the arc walks' tips must also be confirmed on the axis). A frame
-        no walk gives a checked tip for is lost with the first walk's reason.
+        check, or its tip is not confirmed (:meth:`_tip_confirmed`), the walk that keeps
+        the tube's seen width is tried, then the arc-search walks; the first result that
+        passes every check and is confirmed is taken (the same fit and checks judge every
+        walk; an arc walk's tip must be on the axis). A profile walk's unconfirmed tip is
+        taken when another walk's checked tip, the other profile walk's or an arc walk's,
+        lies at the same place (:meth:`_walks_agree`). A frame no walk gives a checked tip
+        for is lost with the first walk's reason.
         """
         problem = self._check_frame(image)
         if problem:
             return self._lost(problem)
-        first = None
+        results = []
         for walk in self.walks:
             res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px))
-            if res.ok:
+            if res.ok and self._tip_confirmed(res):
                 return res
-            first = first or res
-        return self._by_arcs(image) or first
+            results.append(res)
+        passed = [r for r in results if r.ok]
+        if len(passed) == 2 and self._walks_agree(*passed):
+            return passed[0]
+        arcs, others = self._by_arcs(image)
+        if arcs is not None:
+            return arcs
+        for res in passed:
+            if any(self._walks_agree(res, other) for other in others):
+                return res
+        if passed:
+            return self._unconfirmed(passed)
+        return results[0]
 
-    def _by_arcs(self, image: np.ndarray) -> TrackResult | None:
+    def _tip_confirmed(self, res: TrackResult) -> bool:
+        """Whether a profile walk's checked tip stands on its own. With a marker always
+        (the marker's own checks place it). Without one, two witnesses at the tip: the
+        tube found on the fitted axis by two cross profiles (within ``TIP_ON_AXIS`` of the
+        diameter), and a square end face (the end check's three lines along the tube see
+        it end within ``END_SQUARE`` of the diameter of each other: all on the tube across
+        its width, the curve along its axis). How many are needed goes by the evidence
+        that the walk followed the tube on the way (the smallest of its ``PATH_FACTORS``,
+        not those of the end face, which only say how well the end confirms the length):
+        from ``CONFIRM_STRONG`` on one, from ``CONFIRM_CONFIDENCE`` on both, below it
+        none will do. An unconfirmed tip needs another walk (the other profile walk or an
+        arc walk) to reach the same place (:meth:`_walks_agree`). A curve that leaves the
+        tube sideways at the tip passes the end check by itself, a walk placed off the axis
+        (along a highlight or a rim) shows no tube pair at the tip, and a walk diverted
+        along a crossing rod or cable strays from its smooth curve and can end at the rod's
+        own cut end."""
+        return not self._unconfirmed_why(res)
+
+    def _unconfirmed_why(self, res: TrackResult) -> str:
+        """Why :meth:`_tip_confirmed` does not confirm the tip ('' if it does)."""
+        if res.used_marker:
+            return ''
+        path = min((v for k, v in res.factors.items() if k in PATH_FACTORS), default=0.0)
+        square = self._end_spread(res) <= self.END_SQUARE
+        on_axis = bool(res.extra.get('tip_on_axis'))
+        if path < self.CONFIRM_CONFIDENCE:
+            return (f'the walk followed the tube with confidence below '
+                    f'{self.CONFIRM_CONFIDENCE:.2f}')
+        if path >= self.CONFIRM_STRONG and (on_axis or square):
+            return ''
+        if on_axis and square:
+            return ''
+        if not on_axis:
+            return 'the tube is not found on the fitted axis there'
+        return (f'the end face is not seen square across the tube (the walk followed it '
+                f'with confidence below {self.CONFIRM_STRONG:.2f})')
+
+    def _end_spread(self, res: TrackResult) -> float:
+        """How far apart the end check's lines along the tube saw it end [D]."""
+        ends = res.extra.get('end_lines_m')
+        if not ends:
+            return np.inf
+        return (max(ends) - min(ends)) / self.cfg.manipulator_diameter_m
+
+    def _walks_agree(self, a: TrackResult, b: TrackResult) -> bool:
+        """Two walks' tips within ``WALKS_AGREE`` diameters of each other."""
+        gap = float(np.linalg.norm(a.tip_m - b.tip_m))
+        return gap <= self.WALKS_AGREE * self.cfg.manipulator_diameter_m
+
+    def _unconfirmed(self, passed: list[TrackResult]) -> TrackResult:
+        """Lost: a profile walk's tip passed every check but is not confirmed."""
+        first = passed[0]
+        if len(passed) == 2:
+            gap = float(np.linalg.norm(passed[0].tip_m - passed[1].tip_m))
+            why = f'the two walks\' tips are {1000 * gap:.2f} mm apart'
+        else:
+            why = self._unconfirmed_why(first) + ', and no other walk reaches the tip'
+        return self._lost(f'the tip is not confirmed: {why}', first.trace, first.factors)
+
+    def _by_arcs(self, image: np.ndarray) -> tuple[TrackResult | None, list[TrackResult]]:
         """The first arc-search walk's result that passes every check, with the tip
-        confirmed on the tube's axis by cross profiles (their points are placed less
-        precisely than the profile walks', and a curve that leaves the tube sideways at the
-        tip can pass the end check by itself); None if neither does."""
+        confirmed on the tube's axis by cross profiles and the end face seen across the
+        tube (the end lines within ``ARC_END_SPREAD`` of the diameter of each other; their
+        points are placed less precisely than the profile walks', and a curve that leaves
+        the tube sideways at the tip, or crosses something that ends there, can pass the
+        end check by itself), or None; and the arc results that pass every check but
+        these (witnesses for a profile walk's tip, see :meth:`measure`)."""
+        others = []
         for walk in self.arc_walks:
-            res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px),
-                                   confirm_tip=True)
+            res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px))
+            if res.ok and (res.used_marker or (res.extra.get('tip_on_axis') and
+                                               self._end_spread(res) <= self.ARC_END_SPREAD)):
+                return res, others
             if res.ok:
-                return res
-        return None
+                others.append(res)
+        return None, others
 
     def _from_trace(self, image: np.ndarray, trace: Trace, confirm_tip: bool = False
                     ) -> TrackResult:
@@ -361,24 +452,26 @@ class BackboneTracker:
             factors['end_position'] = 1.0 - abs(end.end_m - length) / cfg.end_tolerance_m
         if end.problem:
             return self._lost(end.problem, trace, factors)
-        lateral = self._lateral_at_tip(image, curve, strict=confirm_tip)
-        if lateral is None or (confirm_tip and abs(lateral) > self.TIP_ON_AXIS * diameter):
+        lateral = self._lateral_at_tip(image, curve)
+        on_axis = lateral is not None and abs(lateral) <= self.TIP_ON_AXIS * diameter
+        if confirm_tip and not on_axis:
             return self._lost('the tube is not found on the fitted axis at the tip', trace,
                               factors)
-        res = self._result(curve, length, bridged, trace, False, factors, lateral)
+        res = self._result(curve, length, bridged, trace, False, factors, lateral or 0.0)
         res.extra['end_offset_m'] = end.end_m - length
+        res.extra['tip_on_axis'] = on_axis
+        res.extra['end_lines_m'] = [e - length for e in end.line_ends_m]
         return res
 
-    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline, strict: bool = False
-                        ) -> float | None:
+    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline) -> float | None:
         """How far the tube's axis lies beside the fitted curve at the tip [m, along the
         curve's left normal], from two cross profiles 0.6 and 1.2 diameters before it.
 
         The curve is fitted to the whole walk, and where the walk ran a little off the axis
         over a stretch (a white tube over a white ruler, a curl) it carries that sideways
         into the tip. The profiles there must each find a pair of edges at the tube's
-        calibrated width and agree with each other; else the curve is kept (0), or, if
-        ``strict``, None (the tip is not confirmed on the axis).
+        calibrated width and agree with each other; else None (the tip is not confirmed on
+        the axis, and the curve's own point is kept).
         """
         d = self.cfg.manipulator_diameter_m
         prof = self.tracer.profiler
@@ -393,13 +486,13 @@ class BackboneTracker:
             wpx = self.scale.width_px(d, a[0], a[1], e[0], e[1])
             hit = prof.find(v, k0, k1, wpx, 0.3 * wpx)
             if hit is None or hit.kind not in (PAIR, ANCHORED):
-                return None if strict else 0.0
+                return None
             centres.append(a + hit.offset_px * np.array([-e[1], e[0]]))
         q = self.cal.pixels_to_plane(np.array(centres))
         normal = curve.normals(t[::2])
         offsets = [float((q[i] - p[2 * i]) @ normal[i]) for i in range(2)]
         if abs(offsets[0] - offsets[1]) > self.RECENTRE_AGREE * d:
-            return None if strict else 0.0
+            return None
         return 0.5 * (offsets[0] + offsets[1])
 
     # --- the curve ----------------------------------------------------------------------
