@@ -34,8 +34,17 @@ def _wait(predicate, timeout_s: float = 30.0, proc: subprocess.Popen | None = No
 
 
 def _popen(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', *args], cwd=ROOT, env=dict(os.environ),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    """Start a scan_ros program with SIGHUP at its default action, as a terminal starts it.
+
+    A suite run under ``nohup`` ignores SIGHUP, a child would inherit that, and by design
+    (test_sighup_ignored_at_start_stays_ignored) it would then keep ignoring the SIGHUP
+    these tests send: they would wait for an exit that never comes."""
+    previous = signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    try:
+        return subprocess.Popen([sys.executable, '-m', *args], cwd=ROOT, env=dict(os.environ),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGHUP, previous)
 
 
 def _finish(proc: subprocess.Popen, timeout_s: float = 30.0) -> tuple[int, str]:
