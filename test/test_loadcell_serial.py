@@ -340,3 +340,49 @@ def test_overload_per_format_end_to_end(display, reads, source, emulators, senso
     else:
         assert len(readings) >= 3 and all(r.tension_n == reads for r in readings)
         assert sensor.channel_status('cable_a')['last_error'] == 'display reports overload'
+
+
+def test_reading_stamps_never_make_a_reading_look_fresher_than_it_is():
+    from scan_ros.hardware.loadcell.serial_sensor import reading_stamps
+    # three 10-byte frames read at once at t = 10 s, 1 ms per byte: sent one after another
+    assert reading_stamps(10.0, [10, 10, 10], 0.001) == pytest.approx([9.98, 9.99, 10.0])
+    # a polled value was measured after its request: stamped then, however late it is read
+    assert reading_stamps(10.0, [9], 0.001, request_wall_s=9.9) == [9.9]
+    assert reading_stamps(10.0, [9], 0.001, request_wall_s=math.nan) == [10.0]
+
+
+def test_frames_read_together_are_stamped_one_after_another(source, emulators, sensors):
+    """A reader that wakes late gets a backlog of frames; only the newest is as fresh as
+    the read (the servo node must not take a stale tension for a fresh one)."""
+    from scan_ros.hardware.loadcell.emulator import encode_ascii_line
+    emu = emulators(source, 'cable_a', rate_hz=0.2)
+    sensor = sensors(channels=['cable_a'], ports=[emu.path], format='ascii_line', unit='kg',
+                     scale=[1.0], offset_n=[0.0])
+    sensor.open()
+    collect(sensor, timeout_s=0.3)
+    frame = encode_ascii_line(3.0 / KG, 'kg', 3)
+    emu.inject(frame * 40)                 # 40 frames waiting when the reader next looks
+    time.sleep(0.3)
+    before = time.time()
+    readings = sensor.poll(0.05)
+    assert len(readings) >= 20
+    char_s = 10 / 9600                     # 8N1 at 9600 baud: 10 bits a character
+    gaps = [b.stamp_s - a.stamp_s for a, b in zip(readings, readings[1:], strict=False)]
+    assert min(gaps) > 0.5 * len(frame) * char_s
+    assert readings[-1].stamp_s >= before and readings[0].stamp_s < before - 0.3
+
+
+def test_a_polled_reading_is_stamped_when_it_was_asked_for(source, emulators, sensors):
+    emu = emulators(source, fmt='modbus_rtu', unit='N', register_format=RegisterFormat(),
+                    slaves={1: {0: 'cable_a'}}, reply_delay_s=0.1)
+    sensor = sensors(channels=['cable_a'], ports=[emu.path], format='modbus_rtu', unit='N',
+                     scale=[1.0], offset_n=[0.0], modbus_slave_ids=[1], modbus_registers=[0],
+                     poll_hz=5.0, response_timeout_s=0.5)
+    sensor.open()
+    seen = []
+    deadline = time.monotonic() + 10.0
+    while len(seen) < 3 and time.monotonic() < deadline:
+        seen += [(r, time.time()) for r in sensor.poll(0.05)]
+    assert len(seen) >= 3
+    for reading, read_at in seen:
+        assert read_at - reading.stamp_s >= 0.09       # the reply took 0.1 s to come

@@ -58,6 +58,30 @@ class _Channel:
     last_error: str = ''
 
 
+
+def reading_stamps(read_wall_s: float, frame_sizes: list[int], char_s: float,
+                   request_wall_s: float | None = None) -> list[float]:
+    """The wall-clock stamps of the frames one read returned, oldest first.
+
+    A stamp must never make a reading look fresher than it is: servo_node holds a cable
+    whose tension is not fresh, so a stale value stamped fresh would be pulled on.
+
+    * A polled value (Modbus) was measured after its request went out, so the reply is
+      stamped with the request's time (``request_wall_s``): at worst older than the truth
+      by the request's round trip, never younger, however late this thread read it.
+    * A streaming display sends its frames one after the other. When a late read returns
+      several at once, each but the last was complete earlier by the bytes that followed
+      it on the wire (``char_s`` per byte); the newest is stamped at the read.
+    """
+    if request_wall_s is not None and math.isfinite(request_wall_s):
+        return [min(request_wall_s, read_wall_s)] * len(frame_sizes)
+    stamps, later = [], 0
+    for size in reversed(frame_sizes):
+        stamps.append(read_wall_s - later * char_s)
+        later += size
+    return stamps[::-1]
+
+
 @dataclass
 class _Link:
     path: str
@@ -79,6 +103,7 @@ class _Link:
     waiting: _Channel | None = None
     reply_deadline_s: float = 0.0
     next_request_s: float = 0.0
+    request_wall_s: float = math.nan      # when the pending request went out (wall clock)
 
 
 class SerialTensionSensor(TensionSensor):
@@ -292,6 +317,7 @@ class SerialTensionSensor(TensionSensor):
         request = modbus_read_request(ch.slave_id, self.config.modbus_function, ch.register)
         try:
             link.port.reset_input_buffer()
+            link.request_wall_s = time.time()
             link.port.write(request)
         except serial.SerialTimeoutException:
             ch.stats.timeouts += 1
@@ -317,18 +343,22 @@ class SerialTensionSensor(TensionSensor):
         if not data:
             return []
         now = time.monotonic()
-        stamp = time.time()
+        read_wall_s = time.time()
         modbus = self.config.modbus
         target = link.waiting if modbus else link.channels[0]
         window = link.window
         window.add_bytes(data)
         replies_before = getattr(link.parser, 'replies', 0)
         readings = []
-        for event in link.parser.feed(data):
+        events = link.parser.feed(data)
+        stamps = iter(reading_stamps(read_wall_s, [e.size for e in events
+                                                   if isinstance(e, Frame)],
+                                     self._char_s, link.request_wall_s if modbus else None))
+        for event in events:
             ch = target or link.channels[(link.next_index - 1) % len(link.channels)]
             if isinstance(event, Frame):
                 window.frames += 1
-                reading = self._offer(link, ch, event, now, stamp)
+                reading = self._offer(link, ch, event, now, next(stamps))
                 if reading is not None:
                     readings.append(reading)
             elif isinstance(event, FrameError):
