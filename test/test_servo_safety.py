@@ -317,3 +317,25 @@ def test_safe_stop_retries_a_lost_reply_and_switches_every_servo_off():
     problem = loop.safe_stop()
     assert problem == 'torque off failed: servo 1 write torque_enable: no status packet'
     assert bus.torque[2] is False
+
+
+def test_the_bus_report_gives_the_tension_readings_age_on_arrival_and_in_use():
+    """How old the readings are when they arrive and when the tension controller uses them
+    (the overshoot bound allows the less lead the older they are): in the bus diagnostics."""
+    from servo_testing import PlantBus, ProportionalController
+
+    from scan_ros.control.servo_loop import ServoLoop, ServoNodeConfig
+    now = [100.0]
+    cfg = ServoNodeConfig(backend='sim', torque_on_start=True)
+    loop = ServoLoop(PlantBus(), cfg, ['servo_a', 'servo_b'], ['cable_a', 'cable_b'],
+                     ProportionalController, clock=lambda: now[0])
+    assert loop.connect()
+    assert not loop.command_tensions({'cable_a': 1.0})
+    loop.tension_measured({'cable_a': 0.5, 'cable_b': 0.0}, age_s=0.030)
+    for _ in range(3):                  # three cycles 5 ms apart on the same reading
+        now[0] += 0.005
+        loop.cycle()
+    _, _, values = loop.bus_report()
+    assert values['tension_age_arrival_p50_ms'] == '30.0'
+    assert values['tension_age_use_p50_ms'] == '40.0'      # 30 ms + 5, 10, 15 ms held
+    assert values['tension_age_use_max_ms'] == '45.0'

@@ -72,9 +72,32 @@ def test_tension_sensor_samples_at_the_display_rate(rig):
         readings += sensor.poll(0.0)
     per_channel = [r for r in readings if r.channel == 'cable_a']
     assert 49 <= len(per_channel) <= 50
-    stamps = [r.stamp_s for r in per_channel]
-    assert np.allclose(np.diff(stamps), 0.02, atol=1e-6)
+    stamps = np.array([r.stamp_s for r in per_channel]) - rig.wall_time(0.0)
+    # due every 20 ms; a sample read at a later poll is stamped at that poll (the time its
+    # value belongs to), at most one poll (5 ms) after it fell due
+    due = 0.02 * np.arange(1, len(stamps) + 1)
+    assert np.all(stamps >= due - 1e-6) and np.all(stamps <= due + 0.005 + 1e-6)
     assert sensor.stats.frames == len(readings)
+
+
+def test_a_late_sample_is_stamped_when_its_value_was_taken(rig):
+    """A reader that wakes late (a busy PC) gets the present world's tension: its stamp is
+    that time, not the display's due time, or the value would look older than it is."""
+    bus, sensor = SimServoBus(rig=rig), SimTensionSensor(['cable_a'], rig=rig)
+    bus.open()
+    sensor.open()
+    bus.set_torque(True)
+    bus.write_goal_positions({1: 0.25})
+    start = rig.now()
+    rig.clock.advance(0.02)                 # the sample falls due at start + 0.02 s ...
+    first = sensor.poll(0.0)[-1].stamp_s - rig.wall_time(start)
+    assert first == pytest.approx(0.02, abs=1e-6)
+    rig.clock.advance(0.035)                # ... the next at start + 0.04 s, read at 0.055 s
+    bus.read_states()                       # the servo bus moved the world to 0.055 s
+    reading = sensor.poll(0.0)[-1]
+    assert reading.stamp_s - rig.wall_time(start) == pytest.approx(0.055, abs=1e-6)
+    assert reading.tension_n == pytest.approx(rig.tension_n('cable_a'), abs=0.03)
+    assert reading.tension_n > 0.05          # the cable is being pulled: the time matters
 
 
 def test_servo_pull_raises_the_sensed_tension_and_tare_zeroes(rig):

@@ -230,6 +230,12 @@ class ServoLoop:
         self._last_cycle: float | None = None
         self._cycled_at: float | None = None    # start of the last connected cycle
         self.cycle_stats = CycleStats(1.0 / config.rate_hz, config.late_cycle_factor)
+        # How old the tension readings are (a CycleStats as a window of durations: only its
+        # percentiles are reported): on arrival (the sample's stamp to tension_measured) and
+        # as the tension controller uses them, every cycle (arrival plus the wait for the
+        # next reading). The overshoot bound allows a cable the less lead the older they are.
+        self.tension_arrival_ages = CycleStats(1.0 / config.rate_hz)
+        self.tension_use_ages = CycleStats(1.0 / config.rate_hz)
         self.watchdog_trips = 0
         self._watchdog_said_at = -math.inf
         self._torque_off_done = False           # safe_stop() succeeded
@@ -242,6 +248,8 @@ class ServoLoop:
         sample that arrives late is not taken for a fresh one. Older than the sample
         already held: ignored."""
         measured_at = self.clock() - max(0.0, age_s)
+        if tensions_n and math.isfinite(age_s):
+            self.tension_arrival_ages.add(max(0.0, age_s))
         with self._lock:
             for cable, value in tensions_n.items():
                 ch = self._by_cable.get(cable)
@@ -518,6 +526,7 @@ class ServoLoop:
                 ch.controller_fresh = True
             # the reading may be newer than this cycle's clock sample: age >= 0
             age = max(0.0, now - ch.tension_at)
+            self.tension_use_ages.add(age)
             extra = {'tension_age_s': age} if ch.controller_takes_age else {}
             target = ch.controller.update(ch.setpoint_n, ch.tension_n, pos * radius, dt,
                                           **extra) / radius
@@ -719,6 +728,13 @@ class ServoLoop:
                       cycle_max_total_ms=f'{total.max_s * 1e3:.2f}', cycles_total=total.cycles,
                       speed_limit_rad_s=f'{cfg.speed_limit_rad_s:g}',
                       watchdog_trips=self.watchdog_trips)
+        for key, stats in (('arrival', self.tension_arrival_ages),
+                           ('use', self.tension_use_ages)):
+            ages = stats.recent()
+            if ages.cycles:
+                values.update({f'tension_age_{key}_p50_ms': f'{ages.p50_s * 1e3:.1f}',
+                               f'tension_age_{key}_p99_ms': f'{ages.p99_s * 1e3:.1f}',
+                               f'tension_age_{key}_max_ms': f'{ages.max_s * 1e3:.1f}'})
         watchdog = getattr(self.bus, 'watchdog_description', None)
         if watchdog:
             values['bus_watchdog'] = watchdog

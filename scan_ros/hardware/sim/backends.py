@@ -112,7 +112,9 @@ class SimTensionSensor(TensionSensor):
     """The rig's load cells, sampled like a force display at ``rate_hz`` per channel.
 
     ``poll`` returns the samples that came due since the last call; on the real clock it
-    waits up to ``timeout_s`` for the next one, on a manual clock it never waits.
+    waits up to ``timeout_s`` for the next one, on a manual clock it never waits. A
+    reading is stamped with the world time its value belongs to (see
+    :meth:`SimulatedRig.sample_load_cells`).
     """
 
     def __init__(self, channels: list[str] | None = None, rig: SimulatedRig | None = None,
@@ -178,6 +180,7 @@ class SimTensionSensor(TensionSensor):
         missed = int((now - self._next_s) // period)
         sample_t = self._next_s + missed * period
         self._next_s = sample_t + period
+        plugged = []
         for channel in self.channels:
             if not rig.plugged(channel):
                 if channel not in self._lost:
@@ -187,10 +190,18 @@ class SimTensionSensor(TensionSensor):
             if channel in self._lost:
                 self._lost.discard(channel)
                 self._stats.reconnects += 1
-            value = rig.measured_tension_n(channel, sample_t) - self._tare.get(channel, 0.0)
+            plugged.append(channel)
+        if not plugged:
+            return readings
+        # Stamped with the time the values belong to: the due time, or later when this
+        # thread woke late and the world had moved on (a busy PC); the due time would make
+        # a fresh value look up to tens of milliseconds older than it is.
+        taken_t, values = rig.sample_load_cells(plugged, sample_t)
+        for channel in plugged:
             self._stats.frames += 1
-            readings.append(TensionReading(channel=channel, tension_n=value,
-                                           stamp_s=rig.wall_time(sample_t), stable=None))
+            readings.append(TensionReading(
+                channel=channel, tension_n=values[channel] - self._tare.get(channel, 0.0),
+                stamp_s=rig.wall_time(taken_t), stable=None))
         return readings
 
     def tare(self, channels: list[str] | None = None) -> None:

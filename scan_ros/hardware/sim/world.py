@@ -293,6 +293,16 @@ class SimulatedRig(ServoPlant, TensionSource):
                 if self.config.tension_noise_n > 0 else 0.0
             return float(true + self._offset[j] + noise)
 
+    def sample_load_cells(self, channels: list[str], at_s: float
+                          ) -> tuple[float, dict[str, float]]:
+        """What the load cells of ``channels`` read when sampled at ``at_s``, and the world
+        time those values belong to: ``at_s``, or later when the world has already moved
+        past it (time never runs backwards, so a sample taken late, by a thread that woke
+        late, is of the present world, and must be stamped so)."""
+        with self._lock:
+            values = {c: self.measured_tension_n(c, at_s) for c in channels}
+            return max(self._t, float(at_s)), values
+
     def shape(self, now_s: float | None = None) -> Any:
         """The latest solved Shape (the camera's and the tests' truth)."""
         with self._lock:
