@@ -16,6 +16,10 @@ What the figures measure (the report's one definition, also in summary.md):
   equal to the one before (no move).
 * **Settle time**: from the goal to the moment the true (else tracked) tip came within
   ``target_band_m`` of the goal tip for good.
+* **Sinusoid breakdown**: ``lag_s``, the delay of the goal that fits the true angle best;
+  ``tracking_rms_lag_removed_mm``, the RMS against that delayed goal (what is not lag:
+  shape error, slack, stick-slip); ``crossing_error_share``, the part of the squared error
+  within ``CROSSING_RAD`` of straight, where the agonist changes cable.
 * **Sinusoid**: the RMS, over its samples, of the true tip's distance from the true
   manipulator's tip at the reference angle *on the friction branch its knots hold it on*
   (the nearer of the two branch curves): the bending-angle error as the tip sees it. A
@@ -39,6 +43,8 @@ from scan_ros.model.parameters import ManipulatorParameters
 
 PLOTS = ('tip_targets.png', 'tip_targets_error.png', 'tip_targets_sinusoid.png')
 MM = 1e3
+MAX_LAG_S = 0.6          # the sinusoid's lag is looked for up to this [s]
+CROSSING_RAD = math.radians(20.0)   # "near straight", where the agonist changes cable
 
 
 def truth_parameters(infos: list[dict[str, Any]]) -> ManipulatorParameters | None:
@@ -123,6 +129,19 @@ def _target_rows(rows: list[dict[str, Any]], truth: ShapeMap | None, band_m: flo
     return out
 
 
+def lag_s(t_s: np.ndarray, reference_rad: np.ndarray, angle_rad: np.ndarray,
+          max_s: float = MAX_LAG_S, step_s: float = 0.005) -> float:
+    """How far ``angle_rad`` lags ``reference_rad`` [s]: the delay of the reference (0 ..
+    ``max_s``) that fits the angle best (least squares over the samples after ``max_s``)."""
+    t, ref, angle = (np.asarray(a, dtype=float) for a in (t_s, reference_rad, angle_rad))
+    use = t >= t[0] + max_s
+    if use.sum() < 2:
+        return 0.0
+    delays = np.arange(0.0, max_s + step_s / 2, step_s)
+    cost = [float(np.mean((angle[use] - np.interp(t[use] - d, t, ref)) ** 2)) for d in delays]
+    return float(delays[int(np.argmin(cost))])
+
+
 def _sinusoid(rows: list[dict[str, Any]], truth: ShapeMap | None) -> dict[str, Any] | None:
     row = next((r for r in rows if r.get('kind') == 'sinusoid'), None)
     if row is None:
@@ -147,6 +166,17 @@ def _sinusoid(rows: list[dict[str, Any]], truth: ShapeMap | None) -> dict[str, A
         moving = LOADING if r * v >= 0.0 else UNLOADING
         motion.append(np.linalg.norm(tip - truth.tip_for_angle(r, moving)))
     knots, motion = np.array(knots), np.array(motion)
+    # where the error comes from: the true angle's lag behind the goal, what is left with
+    # that lag taken out, and the share of the squared error near straight (the crossing)
+    lag = lag_s(t[keep], ref, angles)
+    late_ref = np.interp(t[keep] - lag, t[keep], ref)
+    unlagged = np.array([np.linalg.norm(tip - truth.tip_for_angle(r, truth.angle_of_tip(tip)
+                                                                   .branch))
+                         for tip, r in zip(tips, late_ref, strict=True)])
+    near = np.abs(ref) < CROSSING_RAD
+    total = float(np.sum(knots ** 2))
+    out.update(lag_s=lag, tracking_rms_lag_removed_mm=float(np.sqrt(np.mean(unlagged ** 2))) * MM,
+               crossing_error_share=float(np.sum(knots[near] ** 2)) / total if total else 0.0)
     out.update(tracking_rms_mm=float(np.sqrt(np.mean(knots ** 2))) * MM,
                tracking_max_mm=float(np.max(knots)) * MM,
                tracking_rms_motion_mm=float(np.sqrt(np.mean(motion ** 2))) * MM,
@@ -321,6 +351,12 @@ def summary_markdown(s: dict[str, Any]) -> list[str]:
                   f"{sine['angle_rms_deg']:.3f} deg); with the friction branch of the goal's "
                   f"own motion instead of the knots' state: {sine['tracking_rms_motion_mm']:.3f} "
                   'mm.', '']
+        if sine.get('lag_s') is not None:
+            lines += [f"Where it comes from: the true angle lags the goal by {sine['lag_s']:.3f} "
+                      f"s; with that lag taken out the RMS is "
+                      f"{sine['tracking_rms_lag_removed_mm']:.3f} mm; "
+                      f"{100 * sine['crossing_error_share']:.0f} % of the squared error is "
+                      f"within {math.degrees(CROSSING_RAD):.0f} deg of straight.", '']
     safety = s['safety']
     lines += [f"Safety: highest setpoint {fmt(safety['max_setpoint_n'], ' N')} (limit "
               f"{fmt(safety['setpoint_limit_n'], ' N')}), highest predicted strain "
