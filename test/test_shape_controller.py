@@ -100,26 +100,6 @@ def test_closed_loop_reaches_the_goal_the_model_alone_misses(nominal_map):
     assert status['mode'] == CLOSED_LOOP
 
 
-def test_once_the_model_error_is_known_a_step_ends_within_the_settle_band(nominal_map):
-    """After the first rest has shown the model's error, a step's ramp ends so close short
-    of the goal that the tip is within the tip_targets settle band (0.1 mm) up to 60 deg:
-    no hold cycle (judge the still tip, pull the rest in, judge again) is needed there.
-    (The former margin, 1 %, left the tip 0.1 mm short at 30 deg and 0.2 mm at 60 deg.)"""
-    from scan_ros.experiments.protocols import ProtocolConfig
-    band = ProtocolConfig().target_band_m
-    loop = make_loop(nominal_map)
-    c = loop.controller
-    loop.goal_angle(30 * DEG)
-    loop.run(4.0)
-    assert c.settled and c._observed                   # the rest showed the model error
-    loop.goal_angle(60 * DEG)
-    end = nominal_map.tip_for_angle(c.ref.target, LOADING)
-    assert c.ref.target < 60 * DEG                     # still approached from below
-    assert np.linalg.norm(end - nominal_map.tip_for_angle(60 * DEG, LOADING)) < band
-    loop.run(4.0)
-    assert c.settled and c.reapproaches == 0           # and not overshot: no new approach
-
-
 def test_the_hold_pulls_a_goal_reached_short_in(nominal_map):
     """Approached well short, the still tip is pulled in by the hold's integral action."""
     loop = make_loop(nominal_map, first_approach_margin=0.2, approach_margin=0.2)

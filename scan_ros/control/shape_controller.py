@@ -147,11 +147,8 @@ class ShapeControllerConfig:
     still_tolerance_rad: float = setting(
         1e-3, 'see still_window_s [rad]', low=1e-6, high=0.1)
     approach_margin: float = setting(
-        0.004, 'a step goal is approached this much short (relative), the rest pulled at rest '
-        '(once a rest has shown the model error, the ramp ends within a tenth of a degree or '
-        'so: 0.01 left every step 0.1 - 0.4 mm short, a hold cycle of 0.5 - 1 s; the tip '
-        'moves 0.04 / 0.08 / 0.15 mm at 30 / 60 / 120 deg for 0.004) [-]',
-        low=0.0, high=0.5)
+        0.01, 'a step goal is approached this much short (relative), the rest pulled at rest '
+        '[-]', low=0.0, high=0.5)
     first_approach_margin: float = setting(
         0.12, '... and this much until a rest has shown the model error (a wrong E or friction '
         'can bend the manipulator 10 % further than the model says) [-]', low=0.0, high=0.5)
