@@ -52,6 +52,7 @@ from scan_ros.tracking.arc_search import CENTRES as ARC_CENTRES
 from scan_ros.tracking.arc_search import ArcSearchTracer
 from scan_ros.tracking.calibration import PixelScale, PlaneCalibration
 from scan_ros.tracking.centreline import Centreline
+from scan_ros.tracking.curve_search import CurveSearch
 from scan_ros.tracking.endface import check_end
 from scan_ros.tracking.marker import MARKER_COLORS, MarkerFinder
 from scan_ros.tracking.profiles import ANCHORED, BAND, PAIR, POLARITIES, SINGLE
@@ -259,6 +260,10 @@ class BackboneTracker:
         self.tracer = Tracer(params)
         self.walks = (self.tracer, SeenWidthTracer(params))
         self.arc_walks = tuple(ArcSearchTracer(params, centre) for centre in ARC_CENTRES)
+        self.curve_search = CurveSearch(
+            self.arc_walks[0], calibration, base, math.atan2(*self.direction_px_plane[::-1]),
+            length, diameter, self.MAX_CURVATURE_M, cfg.min_contrast, cfg.step_m,
+            self.tracer.profiler)
         self.marker = None
         if cfg.marker_color != 'none':
             self.marker = MarkerFinder(cfg.marker_color, cfg.marker_diameter_m * ppm,
@@ -323,9 +328,33 @@ class BackboneTracker:
         for res in passed:
             if any(self._walks_agree(res, other) for other in others):
                 return res
+        whole = self._by_whole_curve(image) if not passed else None
+        if whole is not None:
+            return whole
         if passed:
             return self._unconfirmed(passed)
         return results[0]
+
+    def _by_whole_curve(self, image: np.ndarray) -> TrackResult | None:
+        """Without a marker, when no walk gave a checked tip: the curve of the
+        manipulator's length fitted to the whole tube at once (:mod:`.curve_search`), its
+        traces judged as an arc walk's are (:meth:`_arc_confirmed`); None if neither
+        passes."""
+        if self.marker is not None:
+            return None
+        for trace in self.curve_search.traces(image):
+            res = self._from_trace(image, trace)
+            if self._arc_confirmed(res):
+                res.extra['walk'] = 'whole_curve'
+                return res
+        return None
+
+    def _arc_confirmed(self, res: TrackResult) -> bool:
+        """An arc walk's (or the whole-curve fit's) checked result whose tip stands: with
+        a marker always, else the tube found on the fitted axis at the tip and the end
+        check's lines ending within ``ARC_END_SPREAD`` diameters of each other."""
+        return res.ok and (res.used_marker or (bool(res.extra.get('tip_on_axis')) and
+                                               self._end_spread(res) <= self.ARC_END_SPREAD))
 
     def _tip_confirmed(self, res: TrackResult) -> bool:
         """Whether a profile walk's checked tip stands on its own. With a marker always
@@ -397,8 +426,7 @@ class BackboneTracker:
         others = []
         for walk in self.arc_walks:
             res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px))
-            if res.ok and (res.used_marker or (res.extra.get('tip_on_axis') and
-                                               self._end_spread(res) <= self.ARC_END_SPREAD)):
+            if self._arc_confirmed(res):
                 return res, others
             if res.ok:
                 others.append(res)
