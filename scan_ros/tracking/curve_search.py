@@ -31,7 +31,7 @@ import numpy as np
 from scan_ros.tracking.arc_search import ArcSearchTracer, _inside_convex, _span
 from scan_ros.tracking.calibration import PlaneCalibration
 from scan_ros.tracking.centreline import Centreline
-from scan_ros.tracking.profiles import BAND, NONE, CrossProfiler
+from scan_ros.tracking.profiles import BAND, NONE, CrossProfiler, TubeLook
 from scan_ros.tracking.tracer import Trace
 
 
@@ -51,7 +51,10 @@ class CurveSearch:
     UNLIKE = 0.5               # colour further than this share of the median evidence
                                # from the curve's median colour lowers the evidence
     REACH = 0.4                # a profile's tube centre within this share of D of the curve
+    ALONG = 1                  # samples averaged over this many neighbours either side
+                               # along the curve (a joint's pitch: notches average out)
     EDGES = True               # the evidence includes the steps at both edges
+    LOOK_RATE = 0.3            # weight of a new profile in the tube's running colours
     PASSES = 2                 # profile passes, each followed by a fit of the centreline
     REFINE = (0.5, 0.25, 0.12, 0.06)   # refinement steps [shares of the coarse grid step]
 
@@ -117,7 +120,7 @@ class CurveSearch:
         and the samples across (see :class:`~.arc_search.ArcSearchTracer`)."""
         px, ang = self._pixels(pts, heading)
         h, w = image.shape[:2]
-        vals = self.arcs._samples(image, px, ang, self.wpx)
+        vals = _along_mean(self.arcs._samples(image, px, ang, self.wpx), self.ALONG)
         ev, inside = self.arcs._evidence(vals)
         if self.EDGES:
             ev = np.sqrt(np.maximum(ev, 0.0) * self._edges(vals))
@@ -144,7 +147,7 @@ class CurveSearch:
 
         left = dist(mean(-0.45, -0.3), mean(-0.7, -0.55))
         right = dist(mean(0.3, 0.45), mean(0.55, 0.7))
-        return np.minimum(left, right)
+        return 0.5 * (left + right)
 
     def score(self, image: np.ndarray, kappa: np.ndarray, upto: int | None = None
               ) -> np.ndarray:
@@ -201,8 +204,8 @@ class CurveSearch:
     def _keep(self, cand: np.ndarray, total: np.ndarray, upto: int) -> np.ndarray:
         """The best BEAM curves, at most one per CELL at their ends, best first."""
         order = np.argsort(-total)
-        ends, _ = self.curves(cand[order], self.s[upto - 1:upto])
-        cell = np.floor(ends[:, 0, :] / (self.CELL * self.diameter)).astype(int)
+        ends = self.curves(cand[order])[0][:, upto - 1]
+        cell = np.floor(ends / (self.CELL * self.diameter)).astype(int)
         _, first = np.unique(cell, axis=0, return_index=True)
         keep = order[np.sort(first)][:self.BEAM]
         return cand[keep]
@@ -242,13 +245,18 @@ class CurveSearch:
             curve.fit(self.cal.pixels_to_plane(found[use]), s[use])
         found, seen, kinds, contrasts = self._profiles(image, curve, s)
         refined = self._trace(image, found, seen, kinds, contrasts)
-        ev, _, inb, _ = self.evidence(image, pts, heading)
-        px, _ = self._pixels(pts, heading)
+        ev, _, inb, vals = self.evidence(image, pts, heading)
+        px, ang = self._pixels(pts, heading)
         seen = (ev[0] >= self.min_contrast) & inb[0]
         seen[0] = True
         plain = self._trace(image, px[0], seen, np.where(seen, BAND, NONE),
                             [float(e) for e in ev[0][seen][1:]])
-        return refined, plain
+        off = self.arcs._offsets(vals[0]) * self.wpx
+        moved = px[0] + off[:, None] * np.column_stack([-np.sin(ang[0]), np.cos(ang[0])])
+        moved[0] = px[0][0]
+        shifted = self._trace(image, moved, seen, np.where(seen, BAND, NONE),
+                              [float(e) for e in ev[0][seen][1:]])
+        return shifted, refined, plain
 
     def _trace(self, image: np.ndarray, px: np.ndarray, seen: np.ndarray, kinds: np.ndarray,
                contrasts: list) -> Trace:
@@ -277,6 +285,7 @@ class CurveSearch:
         kinds = np.full(n, NONE)
         contrasts = []
         prof, width = self.profiler, self.arcs.p.width_px
+        look: TubeLook | None = None      # the tube's colours so far (as the walks keep)
         for i in range(1, n):
             if not inb[i]:
                 continue
@@ -284,12 +293,30 @@ class CurveSearch:
             x, y = float(px[i, 0]), float(px[i, 1])
             wpx = width(x, y, dx, dy) if width else self.wpx
             v, k0, k1 = prof.sample(image, x, y, dx, dy)
-            hit = prof.find(v, k0, k1, wpx, self.REACH * wpx)
+            hit = prof.find(v, k0, k1, wpx, self.REACH * wpx, look)
             if hit is None:
                 continue
+            if look is None:
+                look = TubeLook(list(hit.inside), list(hit.left), list(hit.right))
+            else:
+                look.blend(hit, self.LOOK_RATE)
             out[i] = (x - hit.offset_px * dy, y + hit.offset_px * dx)
             seen[i], kinds[i] = True, hit.kind
             contrasts.append(hit.contrast)
         out[0] = self.cal.plane_to_pixels(self.base[None])[0]
         seen[0] = True
         return out, seen, kinds, contrasts
+
+
+def _along_mean(vals: np.ndarray, half: int) -> np.ndarray:
+    """``vals`` (c, m, ...) averaged along axis 1 over ``half`` neighbours either side
+    (fewer at the ends)."""
+    half = int(half)
+    if half <= 0 or vals.shape[1] < 2:
+        return vals
+    m = vals.shape[1]
+    cs = np.concatenate([np.zeros_like(vals[:, :1]), np.cumsum(vals, axis=1)], axis=1)
+    lo = np.maximum(np.arange(m) - half, 0)
+    hi = np.minimum(np.arange(m) + half + 1, m)
+    count = (hi - lo).astype(np.float32).reshape((1, m) + (1,) * (vals.ndim - 2))
+    return (cs[:, hi] - cs[:, lo]) / count
