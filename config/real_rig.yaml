@@ -50,6 +50,7 @@
     calibration_file: ''
     marker_color: none          # set to the bead's colour if the tip carries one
     foreground: auto            # darker, brighter or another hue; dark: only a darker tube
+    whole_curve_fit: true       # frames no walk tracks: fit the whole tube (costs time)
     manipulator_length_m: 0.038
     base_z_m: 0.005
     publish_debug_image: false

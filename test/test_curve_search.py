@@ -44,6 +44,11 @@ def test_its_traces_pass_the_tracker_checks_on_a_clean_frame():
     assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.2e-3
 
 
+def test_whole_curve_fit_false_switches_the_stage_off():
+    renderer, tracker = setup('none', 640, 480, tracker={'whole_curve_fit': False})
+    assert tracker._by_whole_curve(renderer.render(ArcShape(np.radians(100)), 0)) is None
+
+
 def test_the_fit_refuses_a_tube_whose_tip_is_hidden():
     """The last 6 mm covered by something of the background's colour: the curve of the
     known length would end on the cover, and the end check must say the tube stops short;

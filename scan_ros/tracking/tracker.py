@@ -11,7 +11,10 @@ are tried in turn, and their result must also have the tube found on the fitted 
 the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter), with the end check's
 lines along the tube ending within ``ARC_END_SPREAD`` diameters of each other: their points
 are placed less precisely, and a curve that leaves the tube sideways at the tip, or crosses
-something that ends there, can pass the end check by itself. Without a marker a profile
+something that ends there, can pass the end check by itself. Without a marker, a frame
+none of the walks gives a checked tip for gets one more try (``whole_curve_fit``): one
+curve of the manipulator's length fitted to the whole tube at once (:mod:`.curve_search`),
+its tip checked and confirmed as an arc walk's. Without a marker a profile
 walk's tip is taken only when it is confirmed (``_tip_confirmed``: on the axis, a square
 end face, or both, by how strongly the walk's own evidence says it followed the tube), or
 when another walk reaches it too. It checks every result before it is reported:
@@ -123,6 +126,11 @@ class TrackerConfig:
     min_confidence: float = setting(
         0.1, 'frames with a lower confidence (0: at a plausibility limit, 1: far from all) '
         'are reported lost', low=0.0, high=1.0)
+    whole_curve_fit: bool = setting(
+        True, 'without a marker, when no walk gives a checked tip: fit one curve of the '
+        'manipulator\'s length to the whole tube in the image and check its tip the same way '
+        '(a few tenths of a second of one core per such frame; false: such a frame is lost '
+        'at once)')
 
 
 @dataclass
@@ -307,8 +315,9 @@ class BackboneTracker:
         passes every check and is confirmed is taken (the same fit and checks judge every
         walk; an arc walk's tip must be on the axis). A profile walk's unconfirmed tip is
         taken when another walk's checked tip, the other profile walk's or an arc walk's,
-        lies at the same place (:meth:`_walks_agree`). A frame no walk gives a checked tip
-        for is lost with the first walk's reason.
+        lies at the same place (:meth:`_walks_agree`). Without a marker, a frame no walk
+        gives a checked tip for is tried with the whole-curve fit (:meth:`_by_whole_curve`);
+        a frame that fails that too is lost with the first walk's reason.
         """
         problem = self._check_frame(image)
         if problem:
@@ -340,7 +349,7 @@ class BackboneTracker:
         manipulator's length fitted to the whole tube at once (:mod:`.curve_search`), its
         traces judged as an arc walk's are (:meth:`_arc_confirmed`); None if neither
         passes."""
-        if self.marker is not None:
+        if self.marker is not None or not self.cfg.whole_curve_fit:
             return None
         for trace in self.curve_search.traces(image):
             res = self._from_trace(image, trace)
