@@ -337,9 +337,10 @@ class BackboneTracker:
         for res in passed:
             if any(self._walks_agree(res, other) for other in others):
                 return res
-        whole = self._by_whole_curve(image) if not passed else None
+        whole = self._by_whole_curve(image)
         if whole is not None:
-            return whole
+            # a profile walk's tip at the same place is placed more precisely
+            return next((r for r in passed if self._walks_agree(r, whole)), whole)
         if passed:
             return self._unconfirmed(passed)
         return results[0]
