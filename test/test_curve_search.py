@@ -8,6 +8,7 @@ from camera_scenes import centreline_distance, setup
 
 from scan_ros.hardware.camera.render import ArcShape, Occluder
 from scan_ros.hardware.camera.scene import dataset
+from scan_ros.tracking.tracer import Trace
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig
 
 BG = (200, 204, 206)
@@ -42,6 +43,44 @@ def test_its_traces_pass_the_tracker_checks_on_a_clean_frame():
     assert res is not None and res.ok, res and res.reason
     assert res.extra['walk'] == 'whole_curve'
     assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.2e-3
+
+
+class _Fixed:
+    """A walk that always returns the same trace."""
+
+    def __init__(self, trace: Trace) -> None:
+        self._trace = trace
+
+    def trace(self, image, base_px, direction_px) -> Trace:
+        return self._trace
+
+
+def test_when_the_walks_reach_two_places_the_fit_finds_the_tip():
+    """Both profile walks' curves leave the tube sideways at the tip, one each way, and
+    the arc walks find nothing: the profile walks' tips are not confirmed, and the
+    whole-curve fit's confirmed tip is taken (with the stage off, the frame is lost)."""
+    renderer, tracker = setup('none', 640, 480)
+    shape = ArcShape(np.radians(90))
+    image = renderer.render(shape, 0)
+    trace = tracker.tracer.trace(image, tracker.base_px, tracker.direction_px)
+    pts = trace.points_px
+    tangent = np.gradient(pts, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1)[:, None]
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    n = len(pts)
+    ramp = np.clip((np.arange(n) - int(0.85 * n)) / (n - 1 - int(0.85 * n)), 0.0, 1.0)
+    push = (0.6 * tracker.tracer.p.diameter_px * ramp ** 2)[:, None] * normal
+    tracker.walks = tuple(_Fixed(Trace(pts + sign * push, trace.measured, trace.kinds,
+                                       stop=trace.stop, contrasts=trace.contrasts))
+                          for sign in (1.0, -1.0))
+    tracker.arc_walks = ()
+    res = tracker.measure(image)
+    assert res.ok, res.reason
+    assert res.extra['walk'] == 'whole_curve'
+    assert np.linalg.norm(res.tip_m - shape.tip_position_m) < 0.2e-3
+    tracker.cfg.whole_curve_fit = False
+    lost = tracker.measure(image)
+    assert not lost.ok and lost.reason.startswith('the tip is not confirmed')
 
 
 def test_whole_curve_fit_false_switches_the_stage_off():

@@ -1,7 +1,9 @@
 """A markerless profile walk's tip is published only when it is confirmed
 (BackboneTracker._tip_confirmed): on the tube's axis by two cross profiles with the walk's
 own evidence strong enough, or reached by both profile walks. Walks are replaced here by
-fixed traces, made from a real walk's points and bent the ways a walk goes wrong."""
+fixed traces, made from a real walk's points and bent the ways a walk goes wrong; the
+whole-curve fit (the last stage, test_curve_search.py) is switched off: on these clean
+frames it would find the tube the fixed traces miss."""
 
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ class _Fixed:
 
 
 def _scene(deg: float = 90.0):
-    renderer, tracker = setup('none', 640, 480)
+    renderer, tracker = setup('none', 640, 480, tracker={'whole_curve_fit': False})
     shape = ArcShape(np.radians(deg))
     image = renderer.render(shape, 0)
     trace = tracker.tracer.trace(image, tracker.base_px, tracker.direction_px)
