@@ -42,7 +42,7 @@ class CurveSearch:
     SPACING = 0.25             # points scored along the curve, every this share of D
     GRID = 15                  # curvature values per knot on the coarse grid
     AHEAD = 1                  # knots scored ahead of the one searched
-    BEAM = 8                  # curves kept between knots
+    BEAM = 8                   # curves kept between knots
     CELL = 0.3                 # ... ending at least this far apart [D]
     PAST = (0.3, 0.8)          # scored past the tip, from and to [D]
     PAST_COST = 0.5            # weight of the evidence there
