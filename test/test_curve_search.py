@@ -83,6 +83,18 @@ def test_when_the_walks_reach_two_places_the_fit_finds_the_tip():
     assert not lost.ok and lost.reason.startswith('the tip is not confirmed')
 
 
+def test_the_fits_end_face_must_lie_closer_to_its_length_than_a_walks():
+    """The fit's tip is taken only with the end face seen within WHOLE_END of
+    end_tolerance_m of where the length puts it: with no room at all, the clean frame's
+    fit is refused although every other check passes it."""
+    renderer, tracker = setup('none', 640, 480)
+    image = renderer.render(ArcShape(np.radians(100)), 0)
+    res = tracker._by_whole_curve(image)
+    assert res is not None and abs(res.extra['end_offset_m']) > 0
+    tracker.WHOLE_END = 0.0
+    assert tracker._by_whole_curve(image) is None
+
+
 def test_whole_curve_fit_false_switches_the_stage_off():
     renderer, tracker = setup('none', 640, 480, tracker={'whole_curve_fit': False})
     assert tracker._by_whole_curve(renderer.render(ArcShape(np.radians(100)), 0)) is None

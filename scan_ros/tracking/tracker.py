@@ -232,6 +232,8 @@ class BackboneTracker:
     WALKS_AGREE = 0.15        # two walks' tips this close agree [D]
     ARC_END_SPREAD = 0.5      # an arc walk's end lines end at most this far apart [D]
     END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
+    WHOLE_END = 0.5           # the whole-curve fit's end face within this share of
+                              # end_tolerance_m of its length
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
                  ) -> None:
@@ -348,13 +350,16 @@ class BackboneTracker:
     def _by_whole_curve(self, image: np.ndarray) -> TrackResult | None:
         """Without a marker, when no walk gave a checked tip: the curve of the
         manipulator's length fitted to the whole tube at once (:mod:`.curve_search`), its
-        traces judged as an arc walk's are (:meth:`_arc_confirmed`); None if neither
-        passes."""
+        traces judged as an arc walk's are (:meth:`_arc_confirmed`), with the end face
+        seen within ``WHOLE_END`` of ``end_tolerance_m`` of where the length puts the tip
+        (on the tune split the fit's tip error grows with that offset: 0.1 - 0.25 mm up to
+        a quarter of a millimetre, 0.4 - 0.6 mm at 0.4 mm); None if none passes."""
         if self.marker is not None or not self.cfg.whole_curve_fit:
             return None
+        limit = self.WHOLE_END * self.cfg.end_tolerance_m
         for trace in self.curve_search.traces(image):
             res = self._from_trace(image, trace)
-            if self._arc_confirmed(res):
+            if self._arc_confirmed(res) and abs(res.extra['end_offset_m']) <= limit:
                 res.extra['walk'] = 'whole_curve'
                 return res
         return None
