@@ -2,26 +2,31 @@
 
 The walks (:mod:`.tracer`, :mod:`.seen_width_walk`, :mod:`.arc_search`) decide as they go,
 so a stretch where the tube's evidence is weak or misleading (see-through notches, a dark
-tube on dark cloth, a light tube on light wood, a rod crossing it) ends them early although
-the whole tube is plainly visible. This search decides over the whole length instead. The
-tube does not stretch and bends smoothly: from the base point, along the base's axis, it
-runs exactly ``length_m``, and its curvature (in the bending plane) is taken piecewise
-linear in arc length over ``KNOTS`` knots (the static model's shapes are close to constant
-curvature per joint; bends to +-215 deg). A candidate curve is scored by the tube's
-evidence integrated along all of it: at each point the band of the tube's calibrated width
-against the bands just beyond both edges, the smaller of the two colour distances (the arc
-walks' own measure, no polarity assumed), capped so that a few points on something
-brighter (a crossing rod, a highlight) do not carry a curve, and lowered where the band's
-colour is unlike the curve's own median (a shadow, a rod of another colour).
+tube on dark cloth, a light tube on light wood, a shaded side fading into the background)
+ends them early although the whole tube is plainly visible. This search decides over the
+whole length instead. The tube does not stretch and bends smoothly: from the base point,
+along the base's axis, it runs exactly ``length_m``, and its curvature (in the bending
+plane) is taken piecewise linear in arc length over ``KNOTS`` knots (the static model's
+shapes, bends to +-215 deg, are followed this way within a few hundredths of a millimetre).
+
+A candidate curve is scored by the tube's evidence along all of it, at points every
+``SPACING`` diameters: the samples across each point (the calibrated width) averaged over
+its neighbours along the curve (about a joint's pitch, so that notches average out), then
+the geometric mean of two polarity-free measures: the arc walks' band against both flanks
+(the smaller colour distance) and the mean colour step at the two expected edges (the
+mean, not the smaller: a shaded edge that fades into the background must not pull the
+curve to the lit side). The curve's score is the mean of its lowest ``LOWER`` share of
+points (it must be on the tube all along; a crossing rod or a highlight over a few points
+neither carries nor sinks it), less where its band's colour is unlike its own median (a
+shadow, another object), less part of what looks like the tube just past its end (a curve
+that stops short of the tube's end).
 
 The search is coarse to fine: a beam over the knots (the curvature at the first two knots
-on a grid, then each further knot on a grid around the last, keeping the best few curves
-that end in different places), then each knot's curvature refined in turn with a shrinking
-step. The best curve is turned into a :class:`~.tracer.Trace` (points every walk step,
-moved across onto the tube by the arc walks' cross offsets, seen where the evidence
-reaches ``min_contrast``), which the tracker fits and checks like an arc walk's: the tube
-seen to the tip, ending there, found on the fitted axis by cross profiles, with a square end
-face. Nothing here imports rclpy.
+on a grid, then each further knot on a grid around the last; each step scored one knot
+ahead with the curvature held, keeping the best few curves that end in different places),
+then each knot's curvature refined in turn with a shrinking step. The best curve gives
+three :class:`~.tracer.Trace` (:meth:`CurveSearch.traces`), which the tracker fits, checks
+and confirms like an arc walk's. Nothing here imports rclpy.
 """
 
 from __future__ import annotations
@@ -53,7 +58,6 @@ class CurveSearch:
     REACH = 0.4                # a profile's tube centre within this share of D of the curve
     ALONG = 1                  # samples averaged over this many neighbours either side
                                # along the curve (a joint's pitch: notches average out)
-    EDGES = True               # the evidence includes the steps at both edges
     LOOK_RATE = 0.3            # weight of a new profile in the tube's running colours
     PASSES = 2                 # profile passes, each followed by a fit of the centreline
     REFINE = (0.5, 0.25, 0.12, 0.06)   # refinement steps [shares of the coarse grid step]
@@ -121,9 +125,8 @@ class CurveSearch:
         px, ang = self._pixels(pts, heading)
         h, w = image.shape[:2]
         vals = _along_mean(self.arcs._samples(image, px, ang, self.wpx), self.ALONG)
-        ev, inside = self.arcs._evidence(vals)
-        if self.EDGES:
-            ev = np.sqrt(np.maximum(ev, 0.0) * self._edges(vals))
+        band, inside = self.arcs._evidence(vals)
+        ev = np.sqrt(np.maximum(band, 0.0) * self._edges(vals))
         inb = (px[..., 0] >= 1) & (px[..., 0] <= w - 2) & (px[..., 1] >= 1) & \
             (px[..., 1] <= h - 2)
         ev = np.where(inb, ev, 0.0)
@@ -134,8 +137,8 @@ class CurveSearch:
         return ev, inside, inb, vals
 
     def _edges(self, vals: np.ndarray) -> np.ndarray:
-        """Per point: the smaller of the colour steps across the tube's two expected
-        edges (just inside against just outside each)."""
+        """Per point: the mean of the colour steps across the tube's two expected edges
+        (just inside against just outside each)."""
         u = self.arcs.u
 
         def mean(lo: float, hi: float) -> np.ndarray:
@@ -152,8 +155,8 @@ class CurveSearch:
     def score(self, image: np.ndarray, kappa: np.ndarray, upto: int | None = None
               ) -> np.ndarray:
         """How much each curve (c, KNOTS) looks like the tube, over its first ``upto``
-        scored points (all by default): the mean capped evidence, less the colour
-        penalty (see the module docs)."""
+        scored points (all by default; the whole length with what lies just past the tip):
+        see the module docs."""
         pts, heading = self.curves(kappa)
         if upto is not None and upto < self.tube:
             pts, heading = pts[:, :upto], heading[:, :upto]
@@ -226,10 +229,12 @@ class CurveSearch:
                 best, best_score = cand[i], float(total[i])
         return best
 
-    def traces(self, image: np.ndarray) -> tuple[Trace, Trace]:
-        """The fitted curve as two walks' traces (see the module docs): its points moved
-        onto the tube by cross profiles, the curve refitted to them (``PASSES`` times),
-        and the fitted curve's own points, seen where its evidence reaches
+    def traces(self, image: np.ndarray) -> tuple[Trace, Trace, Trace]:
+        """The fitted curve as three walks' traces, to be tried in turn: its points (every
+        walk step) moved across onto the tube by the arc walks' cross offsets; the tube's
+        centre in cross profiles along it (the profile walks' profiler, with the tube's
+        running colours) after ``PASSES`` refits of the centreline to them; the curve's
+        own points. A point of the first and last is seen where its evidence reaches
         ``min_contrast``."""
         kappa = self.fit(image)
         s = np.arange(0.0, self.length + 0.5 * self.step, self.step)
