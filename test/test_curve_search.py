@@ -95,6 +95,21 @@ def test_the_fits_end_face_must_lie_closer_to_its_length_than_a_walks():
     assert tracker._by_whole_curve(image) is None
 
 
+def test_the_fit_must_have_seen_the_tube_nearly_all_along():
+    """A band of the background's colour hides 8 mm of the tube half way: the fit bridges
+    it and would pass every other check, but a fit that had to coast over half of
+    max_gap_m is refused (WHOLE_SEEN)."""
+    renderer, tracker = setup('none', 640, 480)
+    shape = ArcShape(np.radians(40))
+    band = Occluder(np.array([[-0.05, 0.019], [0.05, 0.019], [0.05, 0.027], [-0.05, 0.027]]),
+                    BG)
+    image = renderer.render(shape, occluders=[band])
+    assert tracker._by_whole_curve(image) is None
+    tracker.WHOLE_SEEN = 0.0
+    res = tracker._by_whole_curve(image)
+    assert res is not None and res.factors['seen'] < 0.5
+
+
 def test_whole_curve_fit_false_switches_the_stage_off():
     renderer, tracker = setup('none', 640, 480, tracker={'whole_curve_fit': False})
     assert tracker._by_whole_curve(renderer.render(ArcShape(np.radians(100)), 0)) is None

@@ -234,6 +234,7 @@ class BackboneTracker:
     END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
     WHOLE_END = 0.5           # the whole-curve fit's end face within this share of
                               # end_tolerance_m of its length
+    WHOLE_SEEN = 0.5          # ... and its confidence factors seen and end_seen this high
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
                  ) -> None:
@@ -353,13 +354,19 @@ class BackboneTracker:
         traces judged as an arc walk's are (:meth:`_arc_confirmed`), with the end face
         seen within ``WHOLE_END`` of ``end_tolerance_m`` of where the length puts the tip
         (on the tune split the fit's tip error grows with that offset: 0.1 - 0.25 mm up to
-        a quarter of a millimetre, 0.4 - 0.6 mm at 0.4 mm); None if none passes."""
+        a quarter of a millimetre, 0.4 - 0.6 mm at 0.4 mm), and the tube seen on the way
+        and up to the tip with the confidence factors ``seen`` and ``end_seen`` at least
+        ``WHOLE_SEEN`` (the fit is for a tube that is plainly visible: one that bridged
+        most of ``max_gap_m`` followed the grid lines of a cutting mat to a tip 2.3 mm off
+        on a stressed tune frame); None if none passes."""
         if self.marker is not None or not self.cfg.whole_curve_fit:
             return None
         limit = self.WHOLE_END * self.cfg.end_tolerance_m
         for trace in self.curve_search.traces(image):
             res = self._from_trace(image, trace)
-            if self._arc_confirmed(res) and abs(res.extra['end_offset_m']) <= limit:
+            if self._arc_confirmed(res) and abs(res.extra['end_offset_m']) <= limit and \
+                    min(res.factors.get('seen', 1.0), res.factors.get('end_seen', 1.0)) >= \
+                    self.WHOLE_SEEN:
                 res.extra['walk'] = 'whole_curve'
                 return res
         return None
