@@ -12,7 +12,7 @@ the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter), with the
 lines along the tube ending within ``ARC_END_SPREAD`` diameters of each other: their points
 are placed less precisely, and a curve that leaves the tube sideways at the tip, or crosses
 something that ends there, can pass the end check by itself. Without a marker, a frame
-none of the walks gives a checked tip for gets one more try (``whole_curve_fit``): one
+none of the walks gives a confirmed tip for gets one more try (``whole_curve_fit``): one
 curve of the manipulator's length fitted to the whole tube at once (:mod:`.curve_search`),
 its tip checked and confirmed as an arc walk's. Without a marker a profile
 walk's tip is taken only when it is confirmed (``_tip_confirmed``: on the axis, a square
@@ -127,7 +127,7 @@ class TrackerConfig:
         0.1, 'frames with a lower confidence (0: at a plausibility limit, 1: far from all) '
         'are reported lost', low=0.0, high=1.0)
     whole_curve_fit: bool = setting(
-        True, 'without a marker, when no walk gives a checked tip: fit one curve of the '
+        True, 'without a marker, when no walk gives a confirmed tip: fit one curve of the '
         'manipulator\'s length to the whole tube in the image and check its tip the same way '
         '(a few tenths of a second of one core per such frame; false: such a frame is lost '
         'at once)')
@@ -319,8 +319,9 @@ class BackboneTracker:
         walk; an arc walk's tip must be on the axis). A profile walk's unconfirmed tip is
         taken when another walk's checked tip, the other profile walk's or an arc walk's,
         lies at the same place (:meth:`_walks_agree`). Without a marker, a frame no walk
-        gives a checked tip for is tried with the whole-curve fit (:meth:`_by_whole_curve`);
-        a frame that fails that too is lost with the first walk's reason.
+        gives a confirmed tip for is tried with the whole-curve fit (:meth:`_by_whole_curve`,
+        also a witness for such a tip); a frame that fails that too is lost with the first
+        walk's reason.
         """
         problem = self._check_frame(image)
         if problem:
@@ -349,12 +350,12 @@ class BackboneTracker:
         return results[0]
 
     def _by_whole_curve(self, image: np.ndarray) -> TrackResult | None:
-        """Without a marker, when no walk gave a checked tip: the curve of the
+        """Without a marker, when no walk gave a confirmed tip: the curve of the
         manipulator's length fitted to the whole tube at once (:mod:`.curve_search`), its
         traces judged as an arc walk's are (:meth:`_arc_confirmed`), with the end face
         seen within ``WHOLE_END`` of ``end_tolerance_m`` of where the length puts the tip
-        (on the tune split the fit's tip error grows with that offset: 0.1 - 0.25 mm up to
-        a quarter of a millimetre, 0.4 - 0.6 mm at 0.4 mm), and the tube seen on the way
+        (on the tune split the fit's tip error grows with that offset: at most 0.27 mm up
+        to 0.2 mm, 0.4 - 0.6 mm at 0.4 mm), and the tube seen on the way
         and up to the tip with the confidence factors ``seen`` and ``end_seen`` at least
         ``WHOLE_SEEN`` (the fit is for a tube that is plainly visible: one that bridged
         most of ``max_gap_m`` followed the grid lines of a cutting mat to a tip 2.3 mm off
