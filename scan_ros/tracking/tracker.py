@@ -11,7 +11,10 @@ are tried in turn, and their result must also have the tube found on the fitted 
 the tip by two cross profiles (within ``TIP_ON_AXIS`` of the diameter), with the end check's
 lines along the tube ending within ``ARC_END_SPREAD`` diameters of each other: their points
 are placed less precisely, and a curve that leaves the tube sideways at the tip, or crosses
-something that ends there, can pass the end check by itself. Without a marker a profile
+something that ends there, can pass the end check by itself. Without a marker, a frame
+none of the walks gives a confirmed tip for gets one more try (``whole_curve_fit``): one
+curve of the manipulator's length fitted to the whole tube at once (:mod:`.curve_search`),
+its tip checked and confirmed as an arc walk's. Without a marker a profile
 walk's tip is taken only when it is confirmed (``_tip_confirmed``: on the axis, a square
 end face, or both, by how strongly the walk's own evidence says it followed the tube), or
 when another walk reaches it too. It checks every result before it is reported:
@@ -52,6 +55,7 @@ from scan_ros.tracking.arc_search import CENTRES as ARC_CENTRES
 from scan_ros.tracking.arc_search import ArcSearchTracer
 from scan_ros.tracking.calibration import PixelScale, PlaneCalibration
 from scan_ros.tracking.centreline import Centreline
+from scan_ros.tracking.curve_search import CurveSearch
 from scan_ros.tracking.endface import check_end
 from scan_ros.tracking.marker import MARKER_COLORS, MarkerFinder
 from scan_ros.tracking.profiles import ANCHORED, BAND, PAIR, POLARITIES, SINGLE
@@ -122,6 +126,11 @@ class TrackerConfig:
     min_confidence: float = setting(
         0.1, 'frames with a lower confidence (0: at a plausibility limit, 1: far from all) '
         'are reported lost', low=0.0, high=1.0)
+    whole_curve_fit: bool = setting(
+        True, 'without a marker, when no walk gives a confirmed tip: fit one curve of the '
+        'manipulator\'s length to the whole tube in the image and check its tip the same way '
+        '(a few tenths of a second of one core per such frame; false: such a frame is lost '
+        'at once)')
 
 
 @dataclass
@@ -223,6 +232,9 @@ class BackboneTracker:
     WALKS_AGREE = 0.15        # two walks' tips this close agree [D]
     ARC_END_SPREAD = 0.5      # an arc walk's end lines end at most this far apart [D]
     END_SQUARE = 0.07         # the end face's lines end this close together: square [D]
+    WHOLE_END = 0.5           # the whole-curve fit's end face within this share of
+                              # end_tolerance_m of its length
+    WHOLE_SEEN = 0.5          # ... and its confidence factors seen and end_seen this high
 
     def __init__(self, calibration: PlaneCalibration, config: TrackerConfig | None = None
                  ) -> None:
@@ -259,6 +271,10 @@ class BackboneTracker:
         self.tracer = Tracer(params)
         self.walks = (self.tracer, SeenWidthTracer(params))
         self.arc_walks = tuple(ArcSearchTracer(params, centre) for centre in ARC_CENTRES)
+        self.curve_search = CurveSearch(
+            self.arc_walks[0], calibration, base, math.atan2(*self.direction_px_plane[::-1]),
+            length, diameter, self.MAX_CURVATURE_M, cfg.min_contrast, cfg.step_m,
+            self.tracer.profiler)
         self.marker = None
         if cfg.marker_color != 'none':
             self.marker = MarkerFinder(cfg.marker_color, cfg.marker_diameter_m * ppm,
@@ -302,8 +318,10 @@ class BackboneTracker:
         passes every check and is confirmed is taken (the same fit and checks judge every
         walk; an arc walk's tip must be on the axis). A profile walk's unconfirmed tip is
         taken when another walk's checked tip, the other profile walk's or an arc walk's,
-        lies at the same place (:meth:`_walks_agree`). A frame no walk gives a checked tip
-        for is lost with the first walk's reason.
+        lies at the same place (:meth:`_walks_agree`). Without a marker, a frame no walk
+        gives a confirmed tip for is tried with the whole-curve fit (:meth:`_by_whole_curve`,
+        also a witness for such a tip); a frame that fails that too is lost with the first
+        walk's reason.
         """
         problem = self._check_frame(image)
         if problem:
@@ -323,9 +341,43 @@ class BackboneTracker:
         for res in passed:
             if any(self._walks_agree(res, other) for other in others):
                 return res
+        whole = self._by_whole_curve(image)
+        if whole is not None:
+            # a profile walk's tip at the same place is placed more precisely
+            return next((r for r in passed if self._walks_agree(r, whole)), whole)
         if passed:
             return self._unconfirmed(passed)
         return results[0]
+
+    def _by_whole_curve(self, image: np.ndarray) -> TrackResult | None:
+        """Without a marker, when no walk gave a confirmed tip: the curve of the
+        manipulator's length fitted to the whole tube at once (:mod:`.curve_search`), its
+        traces judged as an arc walk's are (:meth:`_arc_confirmed`), with the end face
+        seen within ``WHOLE_END`` of ``end_tolerance_m`` of where the length puts the tip
+        (on the tune split the fit's tip error grows with that offset: at most 0.27 mm up
+        to 0.2 mm, 0.4 - 0.6 mm at 0.4 mm), and the tube seen on the way
+        and up to the tip with the confidence factors ``seen`` and ``end_seen`` at least
+        ``WHOLE_SEEN`` (the fit is for a tube that is plainly visible: one that bridged
+        most of ``max_gap_m`` followed the grid lines of a cutting mat to a tip 2.3 mm off
+        on a stressed tune frame); None if none passes."""
+        if self.marker is not None or not self.cfg.whole_curve_fit:
+            return None
+        limit = self.WHOLE_END * self.cfg.end_tolerance_m
+        for trace in self.curve_search.traces(image):
+            res = self._from_trace(image, trace)
+            if self._arc_confirmed(res) and abs(res.extra['end_offset_m']) <= limit and \
+                    min(res.factors.get('seen', 1.0), res.factors.get('end_seen', 1.0)) >= \
+                    self.WHOLE_SEEN:
+                res.extra['walk'] = 'whole_curve'
+                return res
+        return None
+
+    def _arc_confirmed(self, res: TrackResult) -> bool:
+        """An arc walk's (or the whole-curve fit's) checked result whose tip stands: with
+        a marker always, else the tube found on the fitted axis at the tip and the end
+        check's lines ending within ``ARC_END_SPREAD`` diameters of each other."""
+        return res.ok and (res.used_marker or (bool(res.extra.get('tip_on_axis')) and
+                                               self._end_spread(res) <= self.ARC_END_SPREAD))
 
     def _tip_confirmed(self, res: TrackResult) -> bool:
         """Whether a profile walk's checked tip stands on its own. With a marker always
@@ -397,8 +449,7 @@ class BackboneTracker:
         others = []
         for walk in self.arc_walks:
             res = self._from_trace(image, walk.trace(image, self.base_px, self.direction_px))
-            if res.ok and (res.used_marker or (res.extra.get('tip_on_axis') and
-                                               self._end_spread(res) <= self.ARC_END_SPREAD)):
+            if self._arc_confirmed(res):
                 return res, others
             if res.ok:
                 others.append(res)
