@@ -12,7 +12,7 @@ calibrated with ``camera_calibrate`` on rendered checkerboards, and kept in a fo
 definitions change). Each frame is measured on its own with ``BackboneTracker.measure``
 (no temporal gate: for a still scene that is what camera_node would publish once the
 track is confirmed), with the settings a bench user would give for the set-up (foreground
-polarity, the marker's colour, diameter and offset) and otherwise the defaults.
+polarity, the marker's colour, diameter, offset and shape) and otherwise the defaults.
 
 Modes: ``markerless`` (frames without a marker or with a painted dot; the tube end is
 tracked), ``marker`` (frames with a dot or a bead; the marker is tracked). Per split and
@@ -29,6 +29,7 @@ see bench/tracking_stress.py); ``--by stress`` breaks the figures down by it.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import sys
@@ -45,7 +46,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import tracking_stress  # noqa: E402
 
 from scan_ros.hardware.camera.scene import dataset  # noqa: E402
-from scan_ros.hardware.camera.scene.splits import SPLITS  # noqa: E402
+from scan_ros.hardware.camera.scene.session import build  # noqa: E402
+from scan_ros.hardware.camera.scene.splits import SPLITS, setups  # noqa: E402
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig  # noqa: E402
 
 DEFAULT_FOLDER = Path(__file__).resolve().parent / '.cache' / 'realistic_frames'
@@ -75,8 +77,25 @@ def config_for(case: dataset.Case, mode: str, overrides: dict) -> TrackerConfig:
     if mode == 'marker':
         settings.update({k: case.tracker[k] for k in
                          ('marker_color', 'marker_diameter_m', 'marker_offset_m')})
+        # what the user glued or painted on the tip: a ball on the axis or a painted dot,
+        # and for a dot the camera's distance from the plane as a ruler gives it
+        settings['marker_shape'] = case.marker_kind
+        if case.marker_kind == 'dot':
+            settings['marker_camera_distance_m'] = camera_distance_m(case)
     settings.update(overrides)
     return TrackerConfig(**settings)
+
+
+@functools.cache
+def _camera_distance(split: str, setup: str) -> float:
+    spec = next(s for s in setups(split) if s.name == setup)
+    return float(abs(build(spec, render=False).camera.centre_m[1]))
+
+
+def camera_distance_m(case: dataset.Case) -> float:
+    """The camera's distance from the bending plane, to the centimetre, as a bench user
+    measures it with a ruler (the set-up's camera, drawn again from its seed)."""
+    return round(_camera_distance(case.split, case.setup), 2)
 
 
 def reason_key(text: str) -> str:

@@ -14,10 +14,16 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from scan_ros.tracking.calibration import PlaneCalibration, camera_pose_in_base
+
 # hue of each marker colour [deg, 0-360]
 MARKER_HUE_DEG = {'red': 0.0, 'orange': 30.0, 'yellow': 58.0, 'green': 125.0,
                   'cyan': 185.0, 'blue': 225.0, 'magenta': 300.0}
 MARKER_COLORS = ('none', *MARKER_HUE_DEG)
+# what the marker is, which says where its seen centre lies (see seen_centre_shift and
+# dot_in_plane): a flat disc seen whole where it is (a sticker, as the simulated camera
+# draws it), a dot painted on the tube's side facing the camera, a ball on the tube's axis
+MARKER_SHAPES = ('flat', 'dot', 'bead')
 
 
 @dataclass
@@ -26,13 +32,102 @@ class MarkerHit:
     area_ratio: float         # seen area / expected area of the bead
 
 
+def bead_seen_part(bead_radius_m: float, tube_radius_m: float, offset_m: float,
+                   samples: int = 161) -> tuple[float, float]:
+    """Where the seen part of a ball on the tube's axis has its centroid, and how much of
+    it is seen: (shift along the tip axis from the ball's centre [m], seen share of its
+    disc).
+
+    The ball's centre lies ``offset_m`` past the tip on the axis (negative: behind it). Seen
+    from the front, its outline is a disc of its radius around the centre's image; the tube
+    ends at the tip and, behind it, hides the ball wherever the tube's surface lies nearer
+    the camera than the ball's (always, for a ball no wider than the tube). So a ball
+    sitting on the end shows a disc with a cap cut off on the tube's side, and its seen
+    centroid lies past its centre: for a 3 mm ball 1 mm past the end of a 3.2 mm tube
+    by 0.15 mm, which the tip would carry. Computed on a grid over the disc (orthographic
+    view: the ball's centre is in the bending plane, so perspective moves its outline's
+    centroid only by the square of the ball's size over the camera's distance).
+    """
+    rb, rt = float(bead_radius_m), float(tube_radius_m)
+    u, v = np.meshgrid(np.linspace(-rb, rb, samples), np.linspace(-rb, rb, samples))
+    disc = u * u + v * v <= rb * rb
+    ball_front = np.sqrt(np.clip(rb * rb - u * u - v * v, 0.0, None))
+    tube_front = np.sqrt(np.clip(rt * rt - v * v, 0.0, None))
+    hidden = disc & (u < -offset_m) & (np.abs(v) < rt) & (tube_front > ball_front)
+    seen = disc & ~hidden
+    if not seen.any():
+        return 0.0, 0.0
+    return float(u[seen].mean()), float(np.count_nonzero(seen) / np.count_nonzero(disc))
+
+
+def dot_in_plane(seen_xz: np.ndarray, tangent_xz: np.ndarray, camera_xyz: np.ndarray,
+                 forward_xyz: np.ndarray, tube_radius_m: float) -> np.ndarray:
+    """The axis point under a dot painted on the tube, from where its centre is seen.
+
+    ``seen_xz`` is where the dot's centre maps into the bending plane (y = 0) through the
+    calibration; but the dot lies on the tube's surface on the side facing the camera, a
+    tube radius nearer to it than the axis (the renderer and a painter put it where the
+    surface's normal, across the axis, points against the camera's optical axis
+    ``forward_xyz``). Seen from ``camera_xyz`` it maps into the plane moved away from the
+    camera's foot by about radius x (distance from the foot) / (camera's distance): 0.2 mm
+    at 40 mm off the foot from 300 mm. The dot's centre is on the ray from the camera to
+    ``seen_xz`` at the height the surface normal gives it; the axis point is that centre
+    moved back by the radius along the normal.
+    """
+    t = np.array([tangent_xz[0], 0.0, tangent_xz[1]], float)
+    t /= np.linalg.norm(t)
+    look = -np.asarray(forward_xyz, float)
+    n = look - (look @ t) * t
+    n /= np.linalg.norm(n)
+    q = np.array([seen_xz[0], 0.0, seen_xz[1]], float)
+    c = np.asarray(camera_xyz, float)
+    # the dot's centre q + lam (c - q) has y = radius * n_y
+    lam = tube_radius_m * n[1] / c[1]
+    centre = q + lam * (c - q)
+    axis = centre - tube_radius_m * n
+    return axis[[0, 2]]
+
+
+def camera_pose_for_dot(cal: PlaneCalibration, distance_m: float = 0.0) -> np.ndarray | None:
+    """The camera's pose in scan_base (4x4, :func:`camera_pose_in_base`) for placing a
+    painted dot (:func:`dot_in_plane`), or None when it is not known.
+
+    With the camera's intrinsics in the calibration (a checkerboard seen in three or more
+    views) the pose follows from them. Without them one view of the plane does not tell
+    how far away the camera is (a camera square to the plane looks the same from any
+    distance at its own focal length), so the user's measured ``distance_m`` from the lens
+    to the bending plane (0: not measured) fixes it: the focal length (square pixels, the
+    principal point at the image centre, a webcam's usual) is the one whose pose from the
+    homography lies that far from the plane.
+    """
+    if cal.camera_matrix is not None:
+        return camera_pose_in_base(cal)
+    if not distance_m > 0:
+        return None
+    cx, cy = 0.5 * (cal.width - 1), 0.5 * (cal.height - 1)
+    f = distance_m * cal.px_per_m()
+    pose = None
+    for _ in range(8):
+        k = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+        pose = camera_pose_in_base(PlaneCalibration(cal.width, cal.height, cal.homography, k,
+                                                    np.zeros(5)))
+        d = abs(float(pose[1, 3]))
+        if not d > 0:
+            return None
+        if abs(d - distance_m) < 1e-6:
+            break
+        f *= distance_m / d
+    return pose
+
+
 class MarkerFinder:
     """Hue/saturation/value thresholds for one marker colour and bead size."""
 
     MIN_AREA = 0.45     # seen share of the bead's area below which it counts as hidden
 
     def __init__(self, color: str, diameter_px: float, hue_tolerance_deg: float = 20.0,
-                 min_saturation: int = 90, min_value: int = 60) -> None:
+                 min_saturation: int = 90, min_value: int = 60, seen_share: float = 1.0
+                 ) -> None:
         if color not in MARKER_HUE_DEG:
             raise ValueError(f'unknown marker colour {color!r}')
         h = MARKER_HUE_DEG[color] / 2.0                 # OpenCV hue is 0-180
@@ -45,7 +140,9 @@ class MarkerFinder:
                 self._ranges.append((np.array([a, min_saturation, min_value], np.float64),
                                      np.array([b, 255, 255], np.float64)))
         self.diameter_px = float(diameter_px)
-        self.expected_area = np.pi * (diameter_px / 2.0) ** 2
+        # the area a whole marker shows (``seen_share`` of its disc: a ball on the tube's
+        # end has a cap hidden behind the tube, see bead_seen_part)
+        self.expected_area = np.pi * (diameter_px / 2.0) ** 2 * float(seen_share)
         self._factor = int(np.clip(diameter_px // 8, 1, 8))
 
     def _mask(self, bgr: np.ndarray) -> np.ndarray:
@@ -144,11 +241,17 @@ class MarkerFinder:
 
     @staticmethod
     def _weighted_centre(patch: np.ndarray, core: np.ndarray) -> np.ndarray | None:
-        """Centroid weighted by the marker's chroma, which is linear in pixel coverage.
+        """Centroid of the marker's outline, each pixel weighed by how much of it the
+        marker covers.
 
-        A pixel that mixes the bead with a grey surround (tube or background) has the
-        bead's chroma scaled by the bead's share of the pixel, whatever the grey; so
-        edge pixels count in proportion to how much bead they hold on every side.
+        A pixel that mixes the marker with a grey surround (tube or background) has the
+        marker's chroma scaled by the marker's share of the pixel, whatever the grey; but
+        the marker's own chroma also scales with how brightly it is lit, and weighing
+        pixels by their chroma leans the centre toward the light (0.1 - 0.2 mm across a
+        shaded bead or a dot on the round tube). So the chroma of a pixel is compared with
+        that of the whole marker pixels next to it: those inside the blob (with its holes,
+        a highlight that washes the colour out, filled) count whole, those at its rim by
+        their share of the local chroma.
         """
         f = patch.astype(np.float32)
         grey = f.mean(axis=2, keepdims=True)
@@ -157,11 +260,20 @@ class MarkerFinder:
         norm = float(np.linalg.norm(mean))
         if norm < 1e-3:
             return None
-        weight = chroma @ (mean / norm)
-        region = cv2.dilate(core, np.ones((3, 3), np.uint8), iterations=2).astype(bool)
-        weight = np.where(region, np.clip(weight, 0.0, None), 0.0)
-        total = float(weight.sum())
+        weight = np.clip(chroma @ (mean / norm), 0.0, None)
+        filled = core.copy()
+        outline, _ = cv2.findContours(core, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(filled, outline, -1, 1, -1)
+        inner = cv2.erode(filled, np.ones((3, 3), np.uint8)).astype(bool)
+        # the chroma of whole marker pixels near each pixel (mean over a 7x7 window)
+        near = cv2.blur(np.where(inner, weight, 0.0).astype(np.float32), (7, 7))
+        share = cv2.blur(inner.astype(np.float32), (7, 7))
+        full = np.where(share > 0, near / np.maximum(share, 1e-6), 0.0)
+        region = cv2.dilate(filled, np.ones((3, 3), np.uint8), iterations=2).astype(bool)
+        cover = np.where(full > 0, np.clip(weight / np.maximum(full, 1e-6), 0.0, 1.0), 0.0)
+        cover = np.where(inner, 1.0, np.where(region, cover, 0.0))
+        total = float(cover.sum())
         if total <= 0:
             return None
-        ys, xs = np.indices(weight.shape)
-        return np.array([(weight * xs).sum() / total, (weight * ys).sum() / total])
+        ys, xs = np.indices(cover.shape)
+        return np.array([(cover * xs).sum() / total, (cover * ys).sum() / total])

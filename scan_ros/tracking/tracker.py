@@ -53,7 +53,8 @@ from scan_ros.tracking.arc_search import ArcSearchTracer
 from scan_ros.tracking.calibration import PixelScale, PlaneCalibration
 from scan_ros.tracking.centreline import Centreline
 from scan_ros.tracking.endface import check_end
-from scan_ros.tracking.marker import MARKER_COLORS, MarkerFinder
+from scan_ros.tracking.marker import (MARKER_COLORS, MARKER_SHAPES, MarkerFinder,
+                                      bead_seen_part, camera_pose_for_dot, dot_in_plane)
 from scan_ros.tracking.profiles import ANCHORED, BAND, PAIR, POLARITIES, SINGLE
 from scan_ros.tracking.seen_width_walk import SeenWidthTracer
 from scan_ros.tracking.stats import median, percentile
@@ -99,6 +100,21 @@ class TrackerConfig:
                                        low=0.0005, high=0.02)
     marker_offset_m: float = setting(0.0, 'marker centre beyond the tip along the tip axis [m]',
                                      low=-0.02, high=0.02)
+    marker_shape: str = setting(
+        'flat', 'what the marker is, which says where its centre is seen: flat (a disc or '
+        'sticker seen whole, centred where it is; the simulated camera draws one), dot '
+        '(painted on the tube\'s side facing the camera: seen a tube radius nearer the '
+        'camera, moved back into the bending plane when the calibration has the camera\'s '
+        'intrinsics), bead (a ball centred on the axis: the tube hides its part behind the '
+        'end face, and its seen centre is moved back by what that hides)',
+        choices=MARKER_SHAPES)
+    marker_camera_distance_m: float = setting(
+        0.0, 'distance from the camera\'s lens to the bending plane, measured on the bench '
+        '(a ruler will do: 5 % off leaves 5 % of the correction); with a painted dot '
+        '(marker_shape dot) and a calibration without the camera\'s intrinsics it places '
+        'the camera, whose view of the dot on the tube\'s surface moves it by up to a few '
+        'tenths of a millimetre; 0 = not measured (not needed with intrinsics) [m]',
+        low=0.0, high=5.0)
     marker_hue_tolerance_deg: float = setting(20.0, 'accepted hue deviation of the marker '
                                               '[deg]', low=1.0, high=90.0)
     marker_min_saturation: int = setting(90, 'least saturation of marker pixels (0-255)',
@@ -260,10 +276,19 @@ class BackboneTracker:
         self.walks = (self.tracer, SeenWidthTracer(params))
         self.arc_walks = tuple(ArcSearchTracer(params, centre) for centre in ARC_CENTRES)
         self.marker = None
+        # where a marker's seen centre lies from its centre on the axis (see _marker_centre)
+        self.bead_shift_m, seen_share = 0.0, 1.0
+        self.camera_pose = None
         if cfg.marker_color != 'none':
+            if cfg.marker_shape == 'bead':
+                self.bead_shift_m, seen_share = bead_seen_part(
+                    0.5 * cfg.marker_diameter_m, 0.5 * diameter, cfg.marker_offset_m)
+            elif cfg.marker_shape == 'dot':
+                self.camera_pose = camera_pose_for_dot(calibration,
+                                                       cfg.marker_camera_distance_m)
             self.marker = MarkerFinder(cfg.marker_color, cfg.marker_diameter_m * ppm,
                                        cfg.marker_hue_tolerance_deg, cfg.marker_min_saturation,
-                                       cfg.marker_min_value)
+                                       cfg.marker_min_value, max(seen_share, 0.05))
         self.gate = TipGate(cfg.max_tip_jump_m, cfg.max_tip_speed_m_s, cfg.confirm_frames)
 
     # --- per frame ----------------------------------------------------------------------
@@ -564,9 +589,7 @@ class BackboneTracker:
         if hit is None:
             return self._lost(why, trace, factors)
         factors['marker_area'] = float(np.clip(1.0 - abs(hit.area_ratio - 1.0) / 0.6, 0.0, 1.0))
-        bead = self.cal.pixels_to_plane(hit.centre_px[None])[0]
-        s_m, lateral = curve.feet(bead[None], np.array([expected]), window_m=0.01)
-        s_m, lateral = float(s_m[0]), float(lateral[0])
+        bead, s_m, lateral = self._marker_centre(curve, hit.centre_px, expected)
         radius = 0.5 * cfg.marker_diameter_m
         gap = max(0.0, s_m - radius - last_seen_m)
         factors['marker_gap'] = 1.0 - gap / max(cfg.max_gap_m, 1e-9) if cfg.max_gap_m > 0 \
@@ -590,15 +613,41 @@ class BackboneTracker:
             return self._lost(f'marker places the tip at {1000 * s_tip:.2f} mm, expected '
                               f'{1000 * length:.2f} +- {1000 * tolerance:.2f} mm',
                               trace, factors)
-        # the tip: the marker's centre moved by -marker_offset_m along the curve's tangent
-        # at the marker (not the curve's own point there, which a walk off the axis moves)
-        tangent = curve.at(s_m)[1][0]
+        # the tip: the marker's centre moved by -marker_offset_m along the fitted curve (the
+        # curve's own step from the marker to the tip, which runs along the arc behind the
+        # tip and straight on past it, as the marker sits), not the curve's own point there,
+        # which a walk off the axis moves
+        ends = curve.at(np.array([s_m, s_tip]))[0]
         res = self._result(curve, s_tip, bridged, trace, True, factors,
-                           tip_xz=bead - cfg.marker_offset_m * tangent)
+                           tip_xz=bead + ends[1] - ends[0])
         res.extra['marker_area_ratio'] = hit.area_ratio
+        res.extra['marker_centre_m'] = bead
         res.extra['marker_gap_m'] = gap
         res.extra['end_offset_m'] = s_tip - length
         return res
+
+    def _marker_centre(self, curve: Centreline, centre_px: np.ndarray, expected_m: float
+                       ) -> tuple[np.ndarray, float, float]:
+        """The marker's centre on the axis in the plane, from its seen centre (pixels): its
+        arc length along the curve and its distance beside it (left normal +).
+
+        A bead's seen centre lies ``bead_shift_m`` past its centre along the axis (the tube
+        hides its part behind the end face: :func:`.marker.bead_seen_part`); a painted
+        dot's lies on the tube's surface, nearer the camera than the plane, and with the
+        camera's pose known it is moved back onto the axis (:func:`.marker.dot_in_plane`);
+        a flat marker's is its centre.
+        """
+        seen = self.cal.pixels_to_plane(np.asarray(centre_px, float)[None])[0]
+        s_m, _ = curve.feet(seen[None], np.array([expected_m]), window_m=0.01)
+        centre = seen
+        shape = self.cfg.marker_shape
+        if shape == 'bead' and self.bead_shift_m:
+            centre = seen - self.bead_shift_m * curve.at(s_m)[1][0]
+        elif shape == 'dot' and self.camera_pose is not None:
+            centre = dot_in_plane(seen, curve.at(s_m)[1][0], self.camera_pose[:3, 3],
+                                  self.camera_pose[:3, 2], 0.5 * self.cfg.manipulator_diameter_m)
+        s_m, lateral = curve.feet(centre[None], s_m, window_m=0.01)
+        return centre, float(s_m[0]), float(lateral[0])
 
     def _result(self, curve: Centreline, s_tip: float, bridged: float, trace: Trace,
                 marker: bool, factors: dict, lateral_m: float = 0.0,
