@@ -53,8 +53,14 @@ from scan_ros.tracking.arc_search import ArcSearchTracer
 from scan_ros.tracking.calibration import PixelScale, PlaneCalibration
 from scan_ros.tracking.centreline import Centreline
 from scan_ros.tracking.endface import check_end
-from scan_ros.tracking.marker import (MARKER_COLORS, MARKER_SHAPES, MarkerFinder,
-                                      bead_seen_part, camera_pose_for_dot, dot_in_plane)
+from scan_ros.tracking.marker import (
+    MARKER_COLORS,
+    MARKER_SHAPES,
+    MarkerFinder,
+    bead_seen_part,
+    camera_pose_for_dot,
+    dot_in_plane,
+)
 from scan_ros.tracking.profiles import ANCHORED, BAND, PAIR, POLARITIES, SINGLE
 from scan_ros.tracking.seen_width_walk import SeenWidthTracer
 from scan_ros.tracking.stats import median, percentile
