@@ -49,6 +49,8 @@
     # until then the node captures but reports "no calibration" and publishes no tip
     calibration_file: ''
     marker_color: none          # set to the bead's colour if the tip carries one
+    marker_shape: flat          # dot: painted on the tube; bead: a ball on the tip's axis
+    marker_camera_distance_m: 0.0   # lens to bending plane, for a dot without intrinsics
     foreground: auto            # darker, brighter or another hue; dark: only a darker tube
     manipulator_length_m: 0.038
     base_z_m: 0.005

@@ -60,6 +60,7 @@ virtual_bench:
     height: 720
     fps: 30.0
     marker_color: red           # the sim draws the bead in this colour
+    marker_shape: flat          # ... as a flat disc over the tube, seen whole
     sim_field_of_view_m: 0.12
     sim_distance_m: 0.25
     sim_centre_z_m: 0.019

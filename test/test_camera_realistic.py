@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from scan_ros.hardware.camera.scene import dataset, splits
+from scan_ros.hardware.camera.scene.session import build
 from scan_ros.tracking.tracker import BackboneTracker, TrackerConfig
 
 WRONG_M = 1e-3
@@ -40,12 +41,22 @@ def _cases(split: str, names: tuple[str, ...], frames: int) -> tuple:
     return tuple(out)
 
 
+@functools.lru_cache(maxsize=16)
+def _camera_distance_m(split: str, setup: str) -> float:
+    """The camera's distance from the plane to the centimetre (a bench user's ruler)."""
+    spec = next(s for s in splits.setups(split) if s.name == setup)
+    return round(float(abs(build(spec, render=False).camera.centre_m[1])), 2)
+
+
 def _settings(case: dataset.Case, mode: str) -> TrackerConfig:
     """What a bench user sets for the set-up (as bench_tracking_realistic.py does)."""
     kw = {'foreground': case.tracker['foreground']}
     if mode == 'marker':
         kw.update({k: case.tracker[k] for k in
                    ('marker_color', 'marker_diameter_m', 'marker_offset_m')})
+        kw['marker_shape'] = case.marker_kind
+        if case.marker_kind == 'dot':
+            kw['marker_camera_distance_m'] = _camera_distance_m(case.split, case.setup)
     return TrackerConfig(**kw)
 
 
@@ -74,7 +85,7 @@ def _run(cases, mode: str) -> tuple[list[float], list[str]]:
 
 @pytest.mark.parametrize('mode, least_tracked, mean_mm, max_mm', [
     ('markerless', 9, 0.15, 0.45),      # today 10 of 12, mean 0.083 mm, max 0.335 mm
-    ('marker', 4, 0.3, 0.4),            # today 5 of 6, mean 0.214 mm, max 0.278 mm
+    ('marker', 4, 0.2, 0.3),            # today 5 of 6, mean 0.122 mm, max 0.209 mm
 ])
 def test_tune_setups_tracked_accurately_and_never_wrong(mode, least_tracked, mean_mm, max_mm):
     errors, lost = _run(_cases('tune', TUNE_SETUPS, 3), mode)
