@@ -128,3 +128,26 @@ def test_dot_parallax_from_the_measured_camera_distance():
     assert min(flat) > 0.15e-3
     assert max(dot) < 0.06e-3
     assert unmeasured == pytest.approx(flat, abs=1e-9)     # nothing to place it with
+
+
+def test_marker_centre_does_not_lean_toward_the_light():
+    """A red disc lit from one side (its colour fading to a third across it) on grey: a
+    centre weighed by brightness leans toward the lit side; the seen outline's does not."""
+    from scan_ros.tracking.marker import MarkerFinder
+    h, w, r = 120, 160, 14.0
+    centre = np.array([80.3, 60.6])
+    ys, xs = np.mgrid[0:h, 0:w].astype(float)
+    # 4x supersampled coverage of the disc
+    sub = (np.arange(4) + 0.5) / 4 - 0.5
+    cover = np.zeros((h, w))
+    for dy in sub:
+        for dx in sub:
+            cover += ((xs + dx - centre[0]) ** 2 + (ys + dy - centre[1]) ** 2 <= r * r) / 16
+    light = np.clip(1.0 - (xs - centre[0] + r) / (3 * r), 0.33, 1.0)     # lit from the left
+    red = np.stack([40 * light, 40 * light, 230 * light], axis=2)       # BGR
+    grey = np.full((h, w, 3), 120.0)
+    image = np.clip(np.round(grey * (1 - cover[..., None]) + red * cover[..., None]), 0,
+                    255).astype(np.uint8)
+    hit, why = MarkerFinder('red', 2 * r, min_value=30).find(image)
+    assert hit is not None, why
+    assert np.linalg.norm(hit.centre_px - centre) < 0.15    # weighed by chroma: 1.75 px
