@@ -619,6 +619,18 @@ class BackboneTracker:
             return self._lost(f'marker places the tip at {1000 * s_tip:.2f} mm, expected '
                               f'{1000 * length:.2f} +- {1000 * tolerance:.2f} mm',
                               trace, factors)
+        # a marker at the end (a bead, a flat disc) is fitted with the walk, where the walk
+        # agrees: the walk's last points before it are few and read near its edge, and the
+        # curve's direction there (which carries the marker's offset into the tip) was
+        # found off by up to 17 deg. Not a painted dot: it lies inside the tube's outline,
+        # and where it is across the tube is read from paint on a round surface, whose
+        # shading leans it by up to 0.3 mm (the tube's own edges say it better)
+        through = None if cfg.marker_shape == 'dot' else \
+            self._through_marker(trace, curve, bead, s_m)
+        if through is not None:
+            curve = through
+            s_m = float(curve.feet(bead[None], np.array([s_m]), window_m=0.005)[0][0])
+            s_tip = s_m - cfg.marker_offset_m
         # the tip: the marker's centre moved by -marker_offset_m along the fitted curve (the
         # curve's own step from the marker to the tip, which runs along the arc behind the
         # tip and straight on past it, as the marker sits), not the curve's own point there,
@@ -631,6 +643,39 @@ class BackboneTracker:
         res.extra['marker_gap_m'] = gap
         res.extra['end_offset_m'] = s_tip - length
         return res
+
+    MARKER_FIT_WEIGHT = 20.0  # the marker's centre counts as this many walk points
+
+    def _through_marker(self, trace: Trace, curve: Centreline, centre: np.ndarray,
+                        s_m: float) -> Centreline | None:
+        """The walk's curve fitted again to the walk's points and the marker's centre (at
+        ``s_m``), weighed as ``MARKER_FIT_WEIGHT`` walk points; None when that curve
+        strays from the walk (a point the first fit kept further than ``FIT_LIMIT`` of the
+        diameter from it, or fewer points kept): then the walk and the marker disagree,
+        and the first curve is kept."""
+        cfg = self.cfg
+        d = cfg.manipulator_diameter_m
+        pts = self.cal.pixels_to_plane(trace.points_px)
+        pts[0] = self.base_xz
+        s_walk = _arc_lengths(pts)
+        s_pts, r = curve.feet(pts, s_walk, window_m=0.003)
+        use = trace.measured.copy()
+        use[0] = False
+        use &= s_pts <= cfg.manipulator_length_m - self.FIT_TRIM * d
+        use &= np.abs(r) <= self.FIT_LIMIT * d
+        if np.count_nonzero(use) < 4:
+            return None
+        weight = np.array([KIND_WEIGHT.get(int(k), 0.0) for k in trace.kinds])[use]
+        again = Centreline(curve.base, curve.heading0, curve.length, curve.knots)
+        again.a = curve.a.copy()
+        again._update()
+        fit = again.fit(np.vstack([pts[use], centre]), np.append(s_pts[use], s_m),
+                        np.append(weight, self.MARKER_FIT_WEIGHT))
+        walk_kept = fit.kept[:-1]
+        if not fit.kept[-1] or np.count_nonzero(walk_kept) < 0.9 * len(walk_kept) or \
+                float(np.max(np.abs(fit.residual_m[:-1][walk_kept]))) > self.FIT_LIMIT * d:
+            return None
+        return again
 
     def _marker_centre(self, curve: Centreline, centre_px: np.ndarray, expected_m: float
                        ) -> tuple[np.ndarray, float, float]:
