@@ -151,3 +151,31 @@ def test_marker_centre_does_not_lean_toward_the_light():
     hit, why = MarkerFinder('red', 2 * r, min_value=30).find(image)
     assert hit is not None, why
     assert np.linalg.norm(hit.centre_px - centre) < 0.15    # weighed by chroma: 1.75 px
+
+
+def test_bead_tip_follows_a_curve_fitted_through_the_bead(monkeypatch):
+    """t08 frame 8 (a red bead, bend +59 deg, a ruler and a cable in view): the walk's last
+    points before the bead run off the axis and the curve's direction at the bead, which
+    carries the bead's 1 mm offset into the tip, is off; fitted again through the bead's
+    centre the tip is within 0.2 mm (0.31 mm off without)."""
+    from scan_ros.hardware.camera.scene.calibrate import calibrate
+    spec = next(s for s in splits.setups('tune') if s.name == 't08_black_table_bead')
+    session = build(spec, 8)
+    with tempfile.TemporaryDirectory(prefix='scan_marker_') as tmp:
+        cal = calibrate(session, Path(tmp)).checkerboard
+    frame = session.frame(8)
+    m = session.marker
+    cfg = TrackerConfig(foreground=dataset.foreground(frame.image, frame.truth, session),
+                        marker_color=m.colour, marker_diameter_m=m.diameter_m,
+                        marker_offset_m=m.offset_m, marker_shape='bead')
+    truth = np.asarray(frame.truth['tip_m'])
+
+    def error() -> float:
+        res = BackboneTracker(cal, cfg).measure(frame.image)
+        assert res.ok, res.reason
+        return float(np.linalg.norm(res.tip_m[[0, 2]] - truth))
+
+    fitted = error()
+    monkeypatch.setattr(BackboneTracker, '_through_marker', lambda *a: None)
+    assert error() > 0.25e-3
+    assert fitted < 0.2e-3
