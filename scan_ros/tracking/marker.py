@@ -145,10 +145,29 @@ class MarkerFinder:
         self.expected_area = np.pi * (diameter_px / 2.0) ** 2 * float(seen_share)
         self._factor = int(np.clip(diameter_px // 8, 1, 8))
 
-    def _mask(self, bgr: np.ndarray) -> np.ndarray:
+    @staticmethod
+    def black_level(small: np.ndarray) -> int:
+        """The image's black level: the darkest channel's 1st percentile (on every 4th
+        pixel of the reduced image). Veiling light (haze, flare, a lamp on a lens without
+        a hood, a low-contrast setting) lifts it and adds the same grey to every channel,
+        which leaves a pixel's chroma (max - min) but not its saturation (chroma / max):
+        at half the contrast a marker's saturation falls from about 100 to 50 while its
+        hue and chroma stay."""
+        dark = small[::4, ::4].min(axis=2).ravel()
+        return int(np.partition(dark, len(dark) // 100)[len(dark) // 100])
+
+    def _mask(self, bgr: np.ndarray, black: int = 0) -> np.ndarray:
+        """Marker pixels: hue in the marker's window, saturation and brightness over their
+        limits, the saturation measured above the image's ``black`` level (the grey the
+        veiling light adds taken off again; the brightness is still the pixel's own)."""
+        if black > 0:
+            bgr = cv2.subtract(bgr, (float(black),) * 3 + (0.0,))
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
         mask = None
         for lo, hi in self._ranges:
+            if black > 0:
+                lo = lo.copy()
+                lo[2] = max(lo[2] - black, 0.0)
             m = cv2.inRange(hsv, lo, hi)
             mask = m if mask is None else cv2.bitwise_or(mask, m)
         return mask
@@ -163,10 +182,11 @@ class MarkerFinder:
         small = bgr if f == 1 else cv2.resize(bgr, (w // f, h // f),
                                               interpolation=cv2.INTER_NEAREST)
         min_area = 0.2 * self.expected_area / (f * f)
+        black = self.black_level(small)
         hint = None if hint_px is None else np.asarray(hint_px, float) / f
-        box = None if hint is None else self._near_hint(small, hint, min_area)
+        box = None if hint is None else self._near_hint(small, hint, min_area, black)
         if box is None:
-            mask = self._mask(small)
+            mask = self._mask(small, black)
             count, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
             cand = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= min_area]
             if not cand:
@@ -181,7 +201,7 @@ class MarkerFinder:
         x0, y0 = max(0, x * f - pad), max(0, y * f - pad)
         x1, y1 = min(w, (x + bw) * f + pad), min(h, (y + bh) * f + pad)
         patch = bgr[y0:y1, x0:x1]
-        roi = self._mask(patch)
+        roi = self._mask(patch, black)
         n, labels, st, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
         if n < 2:
             return None, 'marker not seen'
@@ -204,7 +224,7 @@ class MarkerFinder:
             return None, f'marker blob too large ({ratio:.1f}x the bead)'
         return MarkerHit(centre, ratio), ''
 
-    def _near_hint(self, small: np.ndarray, hint: np.ndarray, min_area: float
+    def _near_hint(self, small: np.ndarray, hint: np.ndarray, min_area: float, black: int = 0
                    ) -> np.ndarray | None:
         """The bounding box (x, y, w, h) in ``small`` of the blob nearest ``hint`` that the
         whole-image search would pick, found in a window around the hint (the hue
@@ -220,7 +240,7 @@ class MarkerFinder:
         if x1 - x0 < 2 or y1 - y0 < 2:
             return None
         count, _, stats, cents = cv2.connectedComponentsWithStats(
-            self._mask(small[y0:y1, x0:x1]), connectivity=8)
+            self._mask(small[y0:y1, x0:x1], black), connectivity=8)
         sw, sh = x1 - x0, y1 - y0
         best, best_d = None, np.inf
         for i in range(1, count):
