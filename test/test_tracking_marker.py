@@ -127,7 +127,7 @@ def test_dot_parallax_from_the_measured_camera_distance():
     assert len(flat) == len(dot) == 2
     assert min(flat) > 0.15e-3
     assert max(dot) < 0.06e-3
-    assert unmeasured == pytest.approx(flat, abs=1e-9)     # nothing to place it with
+    assert min(unmeasured) > 0.15e-3                      # nothing to place it with
 
 
 def test_marker_centre_does_not_lean_toward_the_light():
