@@ -179,3 +179,31 @@ def test_bead_tip_follows_a_curve_fitted_through_the_bead(monkeypatch):
     monkeypatch.setattr(BackboneTracker, '_through_marker', lambda *a: None)
     assert error() > 0.25e-3
     assert fitted < 0.2e-3
+
+
+def test_marker_found_at_half_the_contrast(monkeypatch):
+    """Veiling light (half the contrast, a grey lifted over the whole frame) halves a
+    marker's saturation; measured above the image's black level it is found as before."""
+    import cv2
+
+    from scan_ros.tracking.marker import MarkerFinder
+    x = np.arange(256) / 255.0
+    lut = np.clip(np.round(255 * (0.5 * (x - 0.5) + 0.56)), 0, 255).astype(np.uint8)
+    cases, _ = _frames('t08_black_table_bead', 3)
+
+    def tracked() -> int:
+        count = 0
+        for case in cases:
+            cfg = TrackerConfig(foreground=case.tracker['foreground'], marker_shape='bead', **{
+                k: case.tracker[k] for k in ('marker_color', 'marker_diameter_m',
+                                             'marker_offset_m')})
+            res = BackboneTracker(case.calibration, cfg).measure(cv2.LUT(case.image, lut))
+            if res.ok:
+                err = np.linalg.norm(res.tip_m[[0, 2]] - np.asarray(case.truth['tip_m']))
+                assert err < 0.3e-3
+                count += 1
+        return count
+
+    assert tracked() == 3
+    monkeypatch.setattr(MarkerFinder, 'black_level', staticmethod(lambda small: 0))
+    assert tracked() == 0
