@@ -11,7 +11,9 @@ pixels move, on its calibration too, as a user calibrating that camera would get
 * clutter near the tip, drawn from the ground truth: ``blobs`` (six marker-coloured dots of
   the marker's size on the background 2.5 to 8 mm from the tip, none within 1.2 diameters
   of the tube; red without a marker), ``mat`` (the background tinted to the marker's colour
-  with grid lines of it every 10 mm, a cutting mat; the tube left alone), ``rod_side`` (a
+  with grid lines of it every 10 mm, a cutting mat; the tube left alone), ``mat_under`` (the
+  same mat under the tube and the marker, one grid line running past the marker's rim
+  0 - 0.3 mm from it), ``rod_side`` (a
   bar of the tube's colour and width beside the last 8 mm, 0.6 diameters off its side, and
   on 4 mm past the tip),
   ``rod_ahead`` (one starting 1.5 diameters past the tip, 20 deg off the tip's direction),
@@ -197,6 +199,44 @@ def _mat(case, cal: PlaneCalibration) -> Stressed:
     return _paint(case.image, alpha, bgr), cal
 
 
+def _mat_under(case, cal: PlaneCalibration) -> Stressed:
+    """A cutting mat of the marker's colour under the tube and the marker (neither painted
+    over: the mat lies behind them; a painted dot is on the tube), its grid placed so that one line runs past the marker
+    (the tip without one) with its near edge 0 - 0.3 mm from the marker's rim: where a
+    marker's blob merges with a line of its own colour."""
+    colour_name = case.tracker.get('marker_color', 'none')
+    colour_name = colour_name if colour_name in MARKER_HUE_DEG else 'red'
+    hue = MARKER_HUE_DEG[colour_name] / 2.0
+    rng = _rng(case, 'mat_under')
+    h, w = case.image.shape[:2]
+    bb = np.asarray(case.truth['backbone_m'], float)
+    marker = case.truth.get('marker')
+    centre = np.asarray(marker['centre_m'] if marker else case.truth['tip_m'], float)
+    radius = 0.5 * float(marker['diameter_m']) if marker else 0.0
+    # what lies in front of the mat: the tube's outline and the marker's disc, drawn 4x
+    # supersampled (the mat shows up to their edges)
+    ppm = cal.px_per_m(bb[len(bb) // 2])
+    big = np.zeros((4 * h, 4 * w), np.uint8)
+    cv2.polylines(big, [np.round(4 * (cal.plane_to_pixels(bb) + 0.5) - 0.5).astype(np.int32)],
+                  False, 255, int(round(4 * 0.0032 * ppm)))
+    if marker and marker['kind'] == 'bead':
+        c = 4 * (np.asarray(marker['centre_px'], float) + 0.5) - 0.5
+        cv2.circle(big, tuple(int(round(v)) for v in c), int(round(4 * radius * ppm)), 255, -1)
+    front = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+    half_line = 0.0004
+    axis = int(rng.integers(2))                     # a line of constant x or of constant z
+    side = rng.choice([-1.0, 1.0])
+    line_at = centre[axis] + side * (radius + rng.uniform(0.0, 0.0003) + half_line)
+    offset = np.zeros(2)
+    offset[axis] = -line_at
+    xs, zs = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    plane = cal.pixels_to_plane(np.column_stack([xs.ravel(), zs.ravel()])).reshape(h, w, 2)
+    grid = (np.abs(((plane + offset + 0.005) % 0.010) - 0.005) < half_line).any(axis=2)
+    bgr = cv2.cvtColor(np.uint8([[[hue, 200, 170]]]), cv2.COLOR_HSV2BGR)[0, 0].astype(float)
+    alpha = np.where(grid, 0.8, 0.35).astype(np.float32) * (1.0 - front)
+    return _paint(case.image, alpha, bgr), cal
+
+
 def _photo(f: Callable[[np.ndarray], np.ndarray]) -> Callable:
     return lambda case, cal: (f(case.image), cal)
 
@@ -217,6 +257,7 @@ STRESSES: dict[str, Callable] = {
     'scale': _scale,
     'blobs': _blobs,
     'mat': _mat,
+    'mat_under': _mat_under,
     'rod_side': _rod('rod_side'),
     'rod_ahead': _rod('rod_ahead'),
     'rod_cross': _rod('rod_cross'),

@@ -124,6 +124,12 @@ class MarkerFinder:
     """Hue/saturation/value thresholds for one marker colour and bead size."""
 
     MIN_AREA = 0.45     # seen share of the bead's area below which it counts as hidden
+    # a blob with more than this share of its coverage outside the marker's disc around its
+    # centre (1.5 px of blur added) is not the marker: whatever the marker is (a ball with
+    # a cap hidden, a dot wrapped round the tube) its seen part lies inside that disc, and
+    # a blob merged with something of its colour (a grid line of a cutting mat, a patch of
+    # the mat between the tube and a line) does not
+    MAX_OUTSIDE = 0.1
 
     def __init__(self, color: str, diameter_px: float, hue_tolerance_deg: float = 20.0,
                  min_saturation: int = 90, min_value: int = 60, seen_share: float = 1.0
@@ -213,15 +219,19 @@ class MarkerFinder:
         px0, py0 = max(bx - 2, 0), max(by - 2, 0)
         px1, py1 = min(bx + bw + 2, patch.shape[1]), min(by + bh + 2, patch.shape[0])
         core = (labels[py0:py1, px0:px1] == k).astype(np.uint8)
-        centre = self._weighted_centre(patch[py0:py1, px0:px1], core)
-        if centre is None:
+        got = self._weighted_centre(patch[py0:py1, px0:px1], core, 0.5 * self.diameter_px)
+        if got is None:
             return None, 'marker not seen'
+        centre, outside = got
         centre += (x0 + px0, y0 + py0)
         ratio = area / self.expected_area
         if ratio < self.MIN_AREA:
             return None, f'marker partly hidden ({100 * ratio:.0f}% of its area seen)'
         if ratio > 2.0:
             return None, f'marker blob too large ({ratio:.1f}x the bead)'
+        if outside > self.MAX_OUTSIDE:
+            return None, (f'marker blob not round ({100 * outside:.0f} % of it outside the '
+                          'marker\'s disc)')
         return MarkerHit(centre, ratio), ''
 
     def _near_hint(self, small: np.ndarray, hint: np.ndarray, min_area: float, black: int = 0
@@ -260,7 +270,8 @@ class MarkerFinder:
         return stats[best, :4] + (x0, y0, 0, 0)
 
     @staticmethod
-    def _weighted_centre(patch: np.ndarray, core: np.ndarray) -> np.ndarray | None:
+    def _weighted_centre(patch: np.ndarray, core: np.ndarray, radius_px: float
+                         ) -> tuple[np.ndarray, float] | None:
         """Centroid of the marker's outline, each pixel weighed by how much of it the
         marker covers.
 
@@ -271,7 +282,8 @@ class MarkerFinder:
         shaded bead or a dot on the round tube). So the chroma of a pixel is compared with
         that of the whole marker pixels next to it: those inside the blob (with its holes,
         a highlight that washes the colour out, filled) count whole, those at its rim by
-        their share of the local chroma.
+        their share of the local chroma. Returns the centre and the share of the coverage
+        further than ``radius_px`` (and 1.5 px of blur) from it.
         """
         f = patch.astype(np.float32)
         grey = f.mean(axis=2, keepdims=True)
@@ -296,4 +308,6 @@ class MarkerFinder:
         if total <= 0:
             return None
         ys, xs = np.indices(cover.shape)
-        return np.array([(cover * xs).sum() / total, (cover * ys).sum() / total])
+        centre = np.array([(cover * xs).sum() / total, (cover * ys).sum() / total])
+        far = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2 > (radius_px + 1.5) ** 2
+        return centre, float(cover[far].sum() / total)
