@@ -201,9 +201,9 @@ def _mat(case, cal: PlaneCalibration) -> Stressed:
 
 def _mat_under(case, cal: PlaneCalibration) -> Stressed:
     """A cutting mat of the marker's colour under the tube and the marker (neither painted
-    over: the mat lies behind them; a painted dot is on the tube), its grid placed so that one line runs past the marker
-    (the tip without one) with its near edge 0 - 0.3 mm from the marker's rim: where a
-    marker's blob merges with a line of its own colour."""
+    over: the mat lies behind them; a painted dot is on the tube), its grid placed so that
+    one line runs past the marker (the tip without one) with its near edge 0 - 0.3 mm from
+    the marker's rim: where a marker's blob merges with a line of its own colour."""
     colour_name = case.tracker.get('marker_color', 'none')
     colour_name = colour_name if colour_name in MARKER_HUE_DEG else 'red'
     hue = MARKER_HUE_DEG[colour_name] / 2.0
