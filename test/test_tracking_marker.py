@@ -118,13 +118,13 @@ def test_dot_parallax_from_the_measured_camera_distance():
     """A 2 mm dot painted 1 mm behind the tip, one-view calibration (no intrinsics): seen
     on the tube's surface it puts the tip 0.16 - 0.22 mm off (away from the camera's foot);
     with the camera's distance from the plane (to the centimetre) within 0.06 mm."""
-    cases, _ = _frames('t05_amber_foam_dot', 2)
+    cases, _ = _frames('t05_amber_foam_dot', 3)
     assert all(c.calibration.camera_matrix is None for c in cases)
-    flat = [e for _, e in _errors('t05_amber_foam_dot', 2, marker_shape='flat')]
-    dot = [e for _, e in _errors('t05_amber_foam_dot', 2, marker_shape='dot',
+    flat = [e for _, e in _errors('t05_amber_foam_dot', 3, marker_shape='flat')]
+    dot = [e for _, e in _errors('t05_amber_foam_dot', 3, marker_shape='dot',
                                  marker_camera_distance_m='distance')]
-    unmeasured = [e for _, e in _errors('t05_amber_foam_dot', 2, marker_shape='dot')]
-    assert len(flat) == len(dot) == 2
+    unmeasured = [e for _, e in _errors('t05_amber_foam_dot', 3, marker_shape='dot')]
+    assert len(flat) == len(dot) >= 2
     assert min(flat) > 0.15e-3
     assert max(dot) < 0.06e-3
     assert min(unmeasured) > 0.15e-3                      # nothing to place it with
@@ -207,3 +207,31 @@ def test_marker_found_at_half_the_contrast(monkeypatch):
     assert tracked() == 3
     monkeypatch.setattr(MarkerFinder, 'black_level', staticmethod(lambda small: 0))
     assert tracked() == 0
+
+
+def test_marker_merged_with_a_mat_line_is_not_taken(monkeypatch):
+    """t05 frame 2 (a red dot on an amber tube) over a red cutting mat whose grid line
+    runs past the dot (bench/tracking_stress.py mat_under): the blob nearest where the dot
+    should be is a patch of the mat of about the dot's size beside the tube, 1.7 mm off.
+    Taken, the tip is 2.9 mm off (main published it 1.4 mm off); not round, it is not."""
+    import importlib.util
+
+    from scan_ros.tracking.marker import MarkerFinder
+    spec = importlib.util.spec_from_file_location(
+        'tracking_stress', Path(__file__).resolve().parent.parent / 'bench' /
+        'tracking_stress.py')
+    stress = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stress)
+    cases, distance = _frames('t05_amber_foam_dot', 3)
+    case = cases[2]
+    image, cal = stress.stressed(case, 'mat_under', case.calibration)
+    cfg = TrackerConfig(foreground=case.tracker['foreground'], marker_shape='dot',
+                        marker_camera_distance_m=round(distance, 2), **{
+                            k: case.tracker[k] for k in ('marker_color', 'marker_diameter_m',
+                                                         'marker_offset_m')})
+    res = BackboneTracker(cal, cfg).measure(image)
+    if res.ok:
+        assert np.linalg.norm(res.tip_m[[0, 2]] - np.asarray(case.truth['tip_m'])) < 1e-3
+    monkeypatch.setattr(MarkerFinder, 'MAX_OUTSIDE', 1.0)
+    res = BackboneTracker(cal, cfg).measure(image)
+    assert res.ok and np.linalg.norm(res.tip_m[[0, 2]] - np.asarray(case.truth['tip_m'])) > 1e-3
