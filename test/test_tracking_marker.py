@@ -77,7 +77,7 @@ def test_camera_placed_from_a_measured_distance_without_intrinsics():
     assert np.linalg.norm(foot - truth[[0, 2], 3]) < 1e-3
 
 
-@functools.lru_cache(maxsize=2)
+@functools.lru_cache(maxsize=4)
 def _frames(name: str, count: int) -> tuple:
     spec = next(s for s in splits.setups('tune') if s.name == name)
     with tempfile.TemporaryDirectory(prefix='scan_marker_') as tmp:
@@ -205,15 +205,15 @@ def test_marker_found_at_half_the_contrast(monkeypatch):
         return count
 
     assert tracked() == 3
-    monkeypatch.setattr(MarkerFinder, 'black_level', staticmethod(lambda small: 0))
+    monkeypatch.setattr(MarkerFinder, 'veil', lambda self, small: None)
     assert tracked() == 0
 
 
 def test_marker_merged_with_a_mat_line_is_not_taken(monkeypatch):
-    """t05 frame 2 (a red dot on an amber tube) over a red cutting mat whose grid line
-    runs past the dot (bench/tracking_stress.py mat_under): the blob nearest where the dot
-    should be is a patch of the mat of about the dot's size beside the tube, 1.7 mm off.
-    Taken, the tip is 2.9 mm off (main published it 1.4 mm off); not round, it is not."""
+    """t12 frame 2 (a green dot on a black tube) over a green cutting mat whose grid line
+    runs past the dot (bench/tracking_stress.py mat_under): the blob the search finds
+    holds the mat beside the dot. Taken, the tip is 2 mm off (as main publishes it); not
+    round, it is not."""
     import importlib.util
 
     from scan_ros.tracking.marker import MarkerFinder
@@ -222,7 +222,7 @@ def test_marker_merged_with_a_mat_line_is_not_taken(monkeypatch):
         'tracking_stress.py')
     stress = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(stress)
-    cases, distance = _frames('t05_amber_foam_dot', 3)
+    cases, distance = _frames('t12_black_cloth_dot', 3)
     case = cases[2]
     image, cal = stress.stressed(case, 'mat_under', case.calibration)
     cfg = TrackerConfig(foreground=case.tracker['foreground'], marker_shape='dot',

@@ -145,37 +145,60 @@ class MarkerFinder:
             if a <= b:
                 self._ranges.append((np.array([a, min_saturation, min_value], np.float64),
                                      np.array([b, 255, 255], np.float64)))
+        self._min_saturation = float(min_saturation)
         self.diameter_px = float(diameter_px)
         # the area a whole marker shows (``seen_share`` of its disc: a ball on the tube's
         # end has a cap hidden behind the tube, see bead_seen_part)
         self.expected_area = np.pi * (diameter_px / 2.0) ** 2 * float(seen_share)
         self._factor = int(np.clip(diameter_px // 8, 1, 8))
 
-    @staticmethod
-    def black_level(small: np.ndarray) -> int:
-        """The image's black level: the darkest channel's 1st percentile (on every 4th
-        pixel of the reduced image). Veiling light (haze, flare, a lamp on a lens without
-        a hood, a low-contrast setting) lifts it and adds the same grey to every channel,
-        which leaves a pixel's chroma (max - min) but not its saturation (chroma / max):
-        at half the contrast a marker's saturation falls from about 100 to 50 while its
-        hue and chroma stay."""
-        dark = small[::4, ::4].min(axis=2).ravel()
-        return int(np.partition(dark, len(dark) // 100)[len(dark) // 100])
+    # a black level from this many grey levels on counts as lifted by veiling light
+    LIFTED_BLACK = 16
 
-    def _mask(self, bgr: np.ndarray, black: int = 0) -> np.ndarray:
+    def veil(self, small: np.ndarray) -> tuple[int, float] | None:
+        """The veiling light's grey and the least chroma of a marker pixel under it, or None
+        when the frame shows none.
+
+        Veiling light (haze, flare, a lamp shining into a lens without a hood, a camera's
+        low-contrast setting) adds the same grey to every channel: a pixel's chroma
+        (max - min) stays, its saturation (chroma / max) falls, at half the contrast a
+        marker's from about 100 to 50 of 255. Its grey is the frame's black level (the
+        darkest channel's 1st percentile, on every 4th pixel of the reduced frame); a
+        pixel's saturation above it is its saturation without the veil. But a dark surface
+        lifts the black level too, and above it a dim pixel of any tint is saturated: so a
+        pixel also needs the chroma that ``min_saturation`` asks of the brightest pixels of
+        the frame's range (its white level, the brightest channel's 99th percentile, less
+        the black level), which the veil scales down with the marker's.
+        """
+        sub = small[::4, ::4]
+        dark, bright = sub.min(axis=2).ravel(), sub.max(axis=2).ravel()
+        k = len(dark) // 100
+        black = int(np.partition(dark, k)[k])
+        if black < self.LIFTED_BLACK:
+            return None
+        white = int(np.partition(bright, len(bright) - 1 - k)[len(bright) - 1 - k])
+        return black, self._min_saturation / 255.0 * max(white - black, 1)
+
+    def _mask(self, bgr: np.ndarray, veil: tuple[int, float] | None = None) -> np.ndarray:
         """Marker pixels: hue in the marker's window, saturation and brightness over their
-        limits, the saturation measured above the image's ``black`` level (the grey the
-        veiling light adds taken off again; the brightness is still the pixel's own)."""
-        if black > 0:
-            bgr = cv2.subtract(bgr, (float(black),) * 3 + (0.0,))
+        limits; under a ``veil`` (:meth:`veil`) also those whose saturation above the
+        veil's grey is over its limit and whose chroma is over the veil's least."""
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
         mask = None
         for lo, hi in self._ranges:
-            if black > 0:
-                lo = lo.copy()
-                lo[2] = max(lo[2] - black, 0.0)
             m = cv2.inRange(hsv, lo, hi)
             mask = m if mask is None else cv2.bitwise_or(mask, m)
+        if veil is None:
+            return mask
+        black, least_chroma = veil
+        lifted = cv2.cvtColor(cv2.subtract(bgr, (float(black),) * 3 + (0.0,)),
+                              cv2.COLOR_BGR2HSV)
+        chroma = cv2.subtract(np.max(bgr, axis=2), np.min(bgr, axis=2))
+        strong = (chroma >= least_chroma).astype(np.uint8) * 255
+        for lo, hi in self._ranges:
+            lo = lo.copy()
+            lo[2] = max(lo[2] - black, 0.0)      # the brightness is still the pixel's own
+            mask = cv2.bitwise_or(mask, cv2.bitwise_and(cv2.inRange(lifted, lo, hi), strong))
         return mask
 
     def find(self, bgr: np.ndarray, hint_px: np.ndarray | None = None
@@ -188,11 +211,11 @@ class MarkerFinder:
         small = bgr if f == 1 else cv2.resize(bgr, (w // f, h // f),
                                               interpolation=cv2.INTER_NEAREST)
         min_area = 0.2 * self.expected_area / (f * f)
-        black = self.black_level(small)
+        veil = self.veil(small)
         hint = None if hint_px is None else np.asarray(hint_px, float) / f
-        box = None if hint is None else self._near_hint(small, hint, min_area, black)
+        box = None if hint is None else self._near_hint(small, hint, min_area, veil)
         if box is None:
-            mask = self._mask(small, black)
+            mask = self._mask(small, veil)
             count, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
             cand = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] >= min_area]
             if not cand:
@@ -207,7 +230,7 @@ class MarkerFinder:
         x0, y0 = max(0, x * f - pad), max(0, y * f - pad)
         x1, y1 = min(w, (x + bw) * f + pad), min(h, (y + bh) * f + pad)
         patch = bgr[y0:y1, x0:x1]
-        roi = self._mask(patch, black)
+        roi = self._mask(patch, veil)
         n, labels, st, _ = cv2.connectedComponentsWithStats(roi, connectivity=8)
         if n < 2:
             return None, 'marker not seen'
@@ -234,8 +257,8 @@ class MarkerFinder:
                           'marker\'s disc)')
         return MarkerHit(centre, ratio), ''
 
-    def _near_hint(self, small: np.ndarray, hint: np.ndarray, min_area: float, black: int = 0
-                   ) -> np.ndarray | None:
+    def _near_hint(self, small: np.ndarray, hint: np.ndarray, min_area: float,
+                   veil: tuple[int, float] | None = None) -> np.ndarray | None:
         """The bounding box (x, y, w, h) in ``small`` of the blob nearest ``hint`` that the
         whole-image search would pick, found in a window around the hint (the hue
         conversion and labelling of the whole image cost more than the rest of the frame's
@@ -250,7 +273,7 @@ class MarkerFinder:
         if x1 - x0 < 2 or y1 - y0 < 2:
             return None
         count, _, stats, cents = cv2.connectedComponentsWithStats(
-            self._mask(small[y0:y1, x0:x1], black), connectivity=8)
+            self._mask(small[y0:y1, x0:x1], veil), connectivity=8)
         sw, sh = x1 - x0, y1 - y0
         best, best_d = None, np.inf
         for i in range(1, count):

@@ -494,9 +494,11 @@ class BackboneTracker:
         res.extra['end_lines_m'] = [e - length for e in end.line_ends_m]
         return res
 
-    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline) -> float | None:
+    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline,
+                        end_m: float | None = None) -> float | None:
         """How far the tube's axis lies beside the fitted curve at the tip [m, along the
-        curve's left normal], from two cross profiles 0.6 and 1.2 diameters before it.
+        curve's left normal], from two cross profiles 0.6 and 1.2 diameters before it
+        (before ``end_m`` along the curve if given: where a marker starts).
 
         The curve is fitted to the whole walk, and where the walk ran a little off the axis
         over a stretch (a white tube over a white ruler, a curl) it carries that sideways
@@ -507,7 +509,7 @@ class BackboneTracker:
         d = self.cfg.manipulator_diameter_m
         prof = self.tracer.profiler
         # both profiles' centres and a point just beyond each (their direction), at once
-        s = curve.length - np.array([0.6, 1.2]) * d
+        s = (curve.length if end_m is None else end_m) - np.array([0.6, 1.2]) * d
         p, t = curve.at(np.column_stack([s, s + 1e-4]).ravel())
         px = self.cal.plane_to_pixels(p)
         centres = []
