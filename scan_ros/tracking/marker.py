@@ -170,12 +170,15 @@ class MarkerFinder:
         the frame's range (its white level, the brightest channel's 99th percentile, less
         the black level), which the veil scales down with the marker's.
         """
-        sub = small[::4, ::4]
-        dark, bright = sub.min(axis=2).ravel(), sub.max(axis=2).ravel()
+        h, w = small.shape[:2]
+        b, g, r = cv2.split(cv2.resize(small, (max(w // 4, 1), max(h // 4, 1)),
+                                       interpolation=cv2.INTER_NEAREST))
+        dark = cv2.min(cv2.min(b, g), r).ravel()
         k = len(dark) // 100
         black = int(np.partition(dark, k)[k])
         if black < self.LIFTED_BLACK:
             return None
+        bright = cv2.max(cv2.max(b, g), r).ravel()
         white = int(np.partition(bright, len(bright) - 1 - k)[len(bright) - 1 - k])
         return black, self._min_saturation / 255.0 * max(white - black, 1)
 
@@ -193,8 +196,10 @@ class MarkerFinder:
         black, least_chroma = veil
         lifted = cv2.cvtColor(cv2.subtract(bgr, (float(black),) * 3 + (0.0,)),
                               cv2.COLOR_BGR2HSV)
-        chroma = cv2.subtract(np.max(bgr, axis=2), np.min(bgr, axis=2))
-        strong = (chroma >= least_chroma).astype(np.uint8) * 255
+        _, sat, val = cv2.split(hsv)
+        # chroma = max - min = saturation x value / 255 (OpenCV's 8-bit HSV)
+        strong = cv2.compare(cv2.multiply(sat, val, scale=1.0 / 255.0), least_chroma,
+                             cv2.CMP_GE)
         for lo, hi in self._ranges:
             lo = lo.copy()
             lo[2] = max(lo[2] - black, 0.0)      # the brightness is still the pixel's own
@@ -210,8 +215,13 @@ class MarkerFinder:
         h, w = bgr.shape[:2]
         small = bgr if f == 1 else cv2.resize(bgr, (w // f, h // f),
                                               interpolation=cv2.INTER_NEAREST)
+        return self._find(bgr, small, hint_px, self.veil(small))
+
+    def _find(self, bgr: np.ndarray, small: np.ndarray, hint_px: np.ndarray | None,
+              veil: tuple[int, float] | None) -> tuple[MarkerHit | None, str]:
+        f = self._factor
+        h, w = bgr.shape[:2]
         min_area = 0.2 * self.expected_area / (f * f)
-        veil = self.veil(small)
         hint = None if hint_px is None else np.asarray(hint_px, float) / f
         box = None if hint is None else self._near_hint(small, hint, min_area, veil)
         if box is None:

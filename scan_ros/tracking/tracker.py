@@ -671,8 +671,9 @@ class BackboneTracker:
         again = Centreline(curve.base, curve.heading0, curve.length, curve.knots)
         again.a = curve.a.copy()
         again._update()
+        # from the walk's own fit, two steps are enough (the curve moves only near the end)
         fit = again.fit(np.vstack([pts[use], centre]), np.append(s_pts[use], s_m),
-                        np.append(weight, self.MARKER_FIT_WEIGHT))
+                        np.append(weight, self.MARKER_FIT_WEIGHT), iterations=2)
         walk_kept = fit.kept[:-1]
         if not fit.kept[-1] or np.count_nonzero(walk_kept) < 0.9 * len(walk_kept) or \
                 float(np.max(np.abs(fit.residual_m[:-1][walk_kept]))) > self.FIT_LIMIT * d:
