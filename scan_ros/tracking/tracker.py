@@ -627,7 +627,10 @@ class BackboneTracker:
         # found off by up to 17 deg. Not a painted dot: it lies inside the tube's outline,
         # and where it is across the tube is read from paint on a round surface, whose
         # shading leans it by up to 0.3 mm (the tube's own edges say it better)
-        through = None if cfg.marker_shape == 'dot' else \
+        # (a marker within MARKER_ON_CURVE of the diameter of the curve moves it by no more
+        # than that, and the tip by less: not fitted again)
+        through = None if cfg.marker_shape == 'dot' or \
+            abs(lateral) <= self.MARKER_ON_CURVE * cfg.manipulator_diameter_m else \
             self._through_marker(trace, curve, bead, s_m)
         if through is not None:
             curve = through
@@ -647,6 +650,7 @@ class BackboneTracker:
         return res
 
     MARKER_FIT_WEIGHT = 20.0  # the marker's centre counts as this many walk points
+    MARKER_ON_CURVE = 0.02    # a marker this close to the curve [D] is not fitted with it
 
     def _through_marker(self, trace: Trace, curve: Centreline, centre: np.ndarray,
                         s_m: float) -> Centreline | None:
