@@ -245,7 +245,6 @@ class MarkerFinder:
         if n < 2:
             return None, 'marker not seen'
         k = 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA]))
-        area = float(st[k, cv2.CC_STAT_AREA])
         # the centre is weighed over the blob dilated twice by 3x3: only its bounding box
         # grown by 2 pixels is read (the rest of the patch has no weight)
         bx, by, bw, bh = st[k, :4].tolist()
@@ -255,7 +254,7 @@ class MarkerFinder:
         got = self._weighted_centre(patch[py0:py1, px0:px1], core, 0.5 * self.diameter_px)
         if got is None:
             return None, 'marker not seen'
-        centre, outside = got
+        centre, outside, area = got
         centre += (x0 + px0, y0 + py0)
         ratio = area / self.expected_area
         if ratio < self.MIN_AREA:
@@ -304,7 +303,7 @@ class MarkerFinder:
 
     @staticmethod
     def _weighted_centre(patch: np.ndarray, core: np.ndarray, radius_px: float
-                         ) -> tuple[np.ndarray, float] | None:
+                         ) -> tuple[np.ndarray, float, float] | None:
         """Centroid of the marker's outline, each pixel weighed by how much of it the
         marker covers.
 
@@ -315,8 +314,10 @@ class MarkerFinder:
         shaded bead or a dot on the round tube). So the chroma of a pixel is compared with
         that of the whole marker pixels next to it: those inside the blob (with its holes,
         a highlight that washes the colour out, filled) count whole, those at its rim by
-        their share of the local chroma. Returns the centre and the share of the coverage
-        further than ``radius_px`` (and 1.5 px of blur) from it.
+        their share of the local chroma. Returns the centre, the share of the coverage
+        further than ``radius_px`` (and 1.5 px of blur) from it, and the coverage's sum (the
+        marker's seen area in pixels, however far the thresholds reached into its blurred
+        rim).
         """
         f = patch.astype(np.float32)
         grey = f.mean(axis=2, keepdims=True)
@@ -343,4 +344,4 @@ class MarkerFinder:
         ys, xs = np.indices(cover.shape)
         centre = np.array([(cover * xs).sum() / total, (cover * ys).sum() / total])
         far = (xs - centre[0]) ** 2 + (ys - centre[1]) ** 2 > (radius_px + 1.5) ** 2
-        return centre, float(cover[far].sum() / total)
+        return centre, float(cover[far].sum() / total), total
