@@ -57,7 +57,14 @@ from scan_ros.tracking.calibration import PixelScale, PlaneCalibration
 from scan_ros.tracking.centreline import Centreline
 from scan_ros.tracking.curve_search import CurveSearch
 from scan_ros.tracking.endface import check_end
-from scan_ros.tracking.marker import MARKER_COLORS, MarkerFinder
+from scan_ros.tracking.marker import (
+    MARKER_COLORS,
+    MARKER_SHAPES,
+    MarkerFinder,
+    bead_seen_part,
+    camera_pose_for_dot,
+    dot_in_plane,
+)
 from scan_ros.tracking.profiles import ANCHORED, BAND, PAIR, POLARITIES, SINGLE
 from scan_ros.tracking.seen_width_walk import SeenWidthTracer
 from scan_ros.tracking.stats import median, percentile
@@ -103,6 +110,21 @@ class TrackerConfig:
                                        low=0.0005, high=0.02)
     marker_offset_m: float = setting(0.0, 'marker centre beyond the tip along the tip axis [m]',
                                      low=-0.02, high=0.02)
+    marker_shape: str = setting(
+        'flat', 'what the marker is, which says where its centre is seen: flat (a disc or '
+        'sticker seen whole, centred where it is; the simulated camera draws one), dot '
+        '(painted on the tube\'s side facing the camera: seen a tube radius nearer the '
+        'camera, moved back into the bending plane when the calibration has the camera\'s '
+        'intrinsics), bead (a ball centred on the axis: the tube hides its part behind the '
+        'end face, and its seen centre is moved back by what that hides)',
+        choices=MARKER_SHAPES)
+    marker_camera_distance_m: float = setting(
+        0.0, 'distance from the camera\'s lens to the bending plane, measured on the bench '
+        '(a ruler will do: 5 % off leaves 5 % of the correction); with a painted dot '
+        '(marker_shape dot) and a calibration without the camera\'s intrinsics it places '
+        'the camera, whose view of the dot on the tube\'s surface moves it by up to a few '
+        'tenths of a millimetre; 0 = not measured (not needed with intrinsics) [m]',
+        low=0.0, high=5.0)
     marker_hue_tolerance_deg: float = setting(20.0, 'accepted hue deviation of the marker '
                                               '[deg]', low=1.0, high=90.0)
     marker_min_saturation: int = setting(90, 'least saturation of marker pixels (0-255)',
@@ -276,10 +298,19 @@ class BackboneTracker:
             length, diameter, self.MAX_CURVATURE_M, cfg.min_contrast, cfg.step_m,
             self.tracer.profiler)
         self.marker = None
+        # where a marker's seen centre lies from its centre on the axis (see _marker_centre)
+        self.bead_shift_m, seen_share = 0.0, 1.0
+        self.camera_pose = None
         if cfg.marker_color != 'none':
+            if cfg.marker_shape == 'bead':
+                self.bead_shift_m, seen_share = bead_seen_part(
+                    0.5 * cfg.marker_diameter_m, 0.5 * diameter, cfg.marker_offset_m)
+            elif cfg.marker_shape == 'dot':
+                self.camera_pose = camera_pose_for_dot(calibration,
+                                                       cfg.marker_camera_distance_m)
             self.marker = MarkerFinder(cfg.marker_color, cfg.marker_diameter_m * ppm,
                                        cfg.marker_hue_tolerance_deg, cfg.marker_min_saturation,
-                                       cfg.marker_min_value)
+                                       cfg.marker_min_value, max(seen_share, 0.05))
         self.gate = TipGate(cfg.max_tip_jump_m, cfg.max_tip_speed_m_s, cfg.confirm_frames)
 
     # --- per frame ----------------------------------------------------------------------
@@ -514,9 +545,11 @@ class BackboneTracker:
         res.extra['end_lines_m'] = [e - length for e in end.line_ends_m]
         return res
 
-    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline) -> float | None:
+    def _lateral_at_tip(self, image: np.ndarray, curve: Centreline,
+                        end_m: float | None = None) -> float | None:
         """How far the tube's axis lies beside the fitted curve at the tip [m, along the
-        curve's left normal], from two cross profiles 0.6 and 1.2 diameters before it.
+        curve's left normal], from two cross profiles 0.6 and 1.2 diameters before it
+        (before ``end_m`` along the curve if given: where a marker starts).
 
         The curve is fitted to the whole walk, and where the walk ran a little off the axis
         over a stretch (a white tube over a white ruler, a curl) it carries that sideways
@@ -527,7 +560,7 @@ class BackboneTracker:
         d = self.cfg.manipulator_diameter_m
         prof = self.tracer.profiler
         # both profiles' centres and a point just beyond each (their direction), at once
-        s = curve.length - np.array([0.6, 1.2]) * d
+        s = (curve.length if end_m is None else end_m) - np.array([0.6, 1.2]) * d
         p, t = curve.at(np.column_stack([s, s + 1e-4]).ravel())
         px = self.cal.plane_to_pixels(p)
         centres = []
@@ -615,9 +648,7 @@ class BackboneTracker:
         if hit is None:
             return self._lost(why, trace, factors)
         factors['marker_area'] = float(np.clip(1.0 - abs(hit.area_ratio - 1.0) / 0.6, 0.0, 1.0))
-        bead = self.cal.pixels_to_plane(hit.centre_px[None])[0]
-        s_m, lateral = curve.feet(bead[None], np.array([expected]), window_m=0.01)
-        s_m, lateral = float(s_m[0]), float(lateral[0])
+        bead, s_m, lateral = self._marker_centre(curve, hit.centre_px, expected)
         radius = 0.5 * cfg.marker_diameter_m
         gap = max(0.0, s_m - radius - last_seen_m)
         factors['marker_gap'] = 1.0 - gap / max(cfg.max_gap_m, 1e-9) if cfg.max_gap_m > 0 \
@@ -641,15 +672,91 @@ class BackboneTracker:
             return self._lost(f'marker places the tip at {1000 * s_tip:.2f} mm, expected '
                               f'{1000 * length:.2f} +- {1000 * tolerance:.2f} mm',
                               trace, factors)
-        # the tip: the marker's centre moved by -marker_offset_m along the curve's tangent
-        # at the marker (not the curve's own point there, which a walk off the axis moves)
-        tangent = curve.at(s_m)[1][0]
+        # a marker at the end (a bead, a flat disc) is fitted with the walk, where the walk
+        # agrees: the walk's last points before it are few and read near its edge, and the
+        # curve's direction there (which carries the marker's offset into the tip) was
+        # found off by up to 17 deg. Not a painted dot: it lies inside the tube's outline,
+        # and where it is across the tube is read from paint on a round surface, whose
+        # shading leans it by up to 0.3 mm (the tube's own edges say it better)
+        # (a marker within MARKER_ON_CURVE of the diameter of the curve moves it by no more
+        # than that, and the tip by less: not fitted again)
+        through = None if cfg.marker_shape == 'dot' or \
+            abs(lateral) <= self.MARKER_ON_CURVE * cfg.manipulator_diameter_m else \
+            self._through_marker(trace, curve, bead, s_m)
+        if through is not None:
+            curve = through
+            s_m = float(curve.feet(bead[None], np.array([s_m]), window_m=0.005)[0][0])
+            s_tip = s_m - cfg.marker_offset_m
+        # the tip: the marker's centre moved by -marker_offset_m along the fitted curve (the
+        # curve's own step from the marker to the tip, which runs along the arc behind the
+        # tip and straight on past it, as the marker sits), not the curve's own point there,
+        # which a walk off the axis moves
+        ends = curve.at(np.array([s_m, s_tip]))[0]
         res = self._result(curve, s_tip, bridged, trace, True, factors,
-                           tip_xz=bead - cfg.marker_offset_m * tangent)
+                           tip_xz=bead + ends[1] - ends[0])
         res.extra['marker_area_ratio'] = hit.area_ratio
+        res.extra['marker_centre_m'] = bead
         res.extra['marker_gap_m'] = gap
         res.extra['end_offset_m'] = s_tip - length
         return res
+
+    MARKER_FIT_WEIGHT = 20.0  # the marker's centre counts as this many walk points
+    MARKER_ON_CURVE = 0.02    # a marker this close to the curve [D] is not fitted with it
+
+    def _through_marker(self, trace: Trace, curve: Centreline, centre: np.ndarray,
+                        s_m: float) -> Centreline | None:
+        """The walk's curve fitted again to the walk's points and the marker's centre (at
+        ``s_m``), weighed as ``MARKER_FIT_WEIGHT`` walk points; None when that curve
+        strays from the walk (a point the first fit kept further than ``FIT_LIMIT`` of the
+        diameter from it, or fewer points kept): then the walk and the marker disagree,
+        and the first curve is kept."""
+        cfg = self.cfg
+        d = cfg.manipulator_diameter_m
+        pts = self.cal.pixels_to_plane(trace.points_px)
+        pts[0] = self.base_xz
+        s_walk = _arc_lengths(pts)
+        s_pts, r = curve.feet(pts, s_walk, window_m=0.003)
+        use = trace.measured.copy()
+        use[0] = False
+        use &= s_pts <= cfg.manipulator_length_m - self.FIT_TRIM * d
+        use &= np.abs(r) <= self.FIT_LIMIT * d
+        if np.count_nonzero(use) < 4:
+            return None
+        weight = np.array([KIND_WEIGHT.get(int(k), 0.0) for k in trace.kinds])[use]
+        again = Centreline(curve.base, curve.heading0, curve.length, curve.knots)
+        again.a = curve.a.copy()
+        again._update()
+        # from the walk's own fit, two steps are enough (the curve moves only near the end)
+        fit = again.fit(np.vstack([pts[use], centre]), np.append(s_pts[use], s_m),
+                        np.append(weight, self.MARKER_FIT_WEIGHT), iterations=2)
+        walk_kept = fit.kept[:-1]
+        if not fit.kept[-1] or np.count_nonzero(walk_kept) < 0.9 * len(walk_kept) or \
+                float(np.max(np.abs(fit.residual_m[:-1][walk_kept]))) > self.FIT_LIMIT * d:
+            return None
+        return again
+
+    def _marker_centre(self, curve: Centreline, centre_px: np.ndarray, expected_m: float
+                       ) -> tuple[np.ndarray, float, float]:
+        """The marker's centre on the axis in the plane, from its seen centre (pixels): its
+        arc length along the curve and its distance beside it (left normal +).
+
+        A bead's seen centre lies ``bead_shift_m`` past its centre along the axis (the tube
+        hides its part behind the end face: :func:`.marker.bead_seen_part`); a painted
+        dot's lies on the tube's surface, nearer the camera than the plane, and with the
+        camera's pose known it is moved back onto the axis (:func:`.marker.dot_in_plane`);
+        a flat marker's is its centre.
+        """
+        seen = self.cal.pixels_to_plane(np.asarray(centre_px, float)[None])[0]
+        s_m, _ = curve.feet(seen[None], np.array([expected_m]), window_m=0.01)
+        centre = seen
+        shape = self.cfg.marker_shape
+        if shape == 'bead' and self.bead_shift_m:
+            centre = seen - self.bead_shift_m * curve.at(s_m)[1][0]
+        elif shape == 'dot' and self.camera_pose is not None:
+            centre = dot_in_plane(seen, curve.at(s_m)[1][0], self.camera_pose[:3, 3],
+                                  self.camera_pose[:3, 2], 0.5 * self.cfg.manipulator_diameter_m)
+        s_m, lateral = curve.feet(centre[None], s_m, window_m=0.01)
+        return centre, float(s_m[0]), float(lateral[0])
 
     def _result(self, curve: Centreline, s_tip: float, bridged: float, trace: Trace,
                 marker: bool, factors: dict, lateral_m: float = 0.0,
