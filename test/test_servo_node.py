@@ -152,7 +152,7 @@ def test_injected_bus_with_backend_sim(rig_factory):
     rig.torque(True)
     rig.publish(names.SERVO_COMMAND, ['servo_b'], [0.1])
     assert rig.spin_until(lambda: abs(rig.position(1) - 0.1) < 1e-6)
-    assert bus.torque_calls == [True]
+    assert bus.torque_calls == [True, True]       # one torque write per servo
 
 
 def test_backend_sim_without_a_bus_and_bad_parameters_are_one_line_errors(ros_context):

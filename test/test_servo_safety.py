@@ -290,7 +290,7 @@ def test_safe_stop_retries_a_lost_reply_and_switches_every_servo_off():
     pulling, nor keep the next servo from being switched off."""
     from servo_testing import PlantBus
 
-    from scan_ros.control.servo_loop import TORQUE_OFF_ATTEMPTS, ServoLoop, ServoNodeConfig
+    from scan_ros.control.servo_loop import TORQUE_ATTEMPTS, ServoLoop, ServoNodeConfig
     from scan_ros.hardware.interfaces import DeviceError
 
     class LossyBus(PlantBus):
@@ -306,12 +306,12 @@ def test_safe_stop_retries_a_lost_reply_and_switches_every_servo_off():
                 super().set_torque(enabled, [sid])
 
     cfg = ServoNodeConfig(backend='sim', require_tension=False, torque_on_start=True)
-    bus = LossyBus({1: TORQUE_OFF_ATTEMPTS - 1})
+    bus = LossyBus({1: TORQUE_ATTEMPTS - 1})
     loop = ServoLoop(bus, cfg, ['servo_a', 'servo_b'], ['cable_a', 'cable_b'])
     assert loop.connect() and bus.torque == {1: True, 2: True}
     assert loop.safe_stop() is None and bus.torque == {1: False, 2: False}
 
-    bus = LossyBus({1: 10 * TORQUE_OFF_ATTEMPTS})      # servo 1 never answers
+    bus = LossyBus({1: 10 * TORQUE_ATTEMPTS})      # servo 1 never answers
     loop = ServoLoop(bus, cfg, ['servo_a', 'servo_b'], ['cable_a', 'cable_b'])
     assert loop.connect()
     problem = loop.safe_stop()
@@ -339,3 +339,54 @@ def test_the_bus_report_gives_the_tension_readings_age_on_arrival_and_in_use():
     assert values['tension_age_arrival_p50_ms'] == '30.0'
     assert values['tension_age_use_p50_ms'] == '40.0'      # 30 ms + 5, 10, 15 ms held
     assert values['tension_age_use_max_ms'] == '45.0'
+
+
+def test_the_torque_service_retries_a_lost_reply_and_is_never_left_half_on():
+    """servo/enable_torque: a status packet lost once (a busy PC, a noisy bus) is retried,
+    not a failed run; a servo that never answers leaves every servo off, not one on."""
+    from servo_testing import PlantBus
+
+    from scan_ros.control.servo_loop import TORQUE_ATTEMPTS, ServoLoop, ServoNodeConfig
+    from scan_ros.hardware.interfaces import DeviceError
+
+    class LossyBus(PlantBus):
+        def __init__(self, failures: dict[tuple[int, bool], int]) -> None:
+            super().__init__()
+            self.failures = failures        # (servo id, enabled) -> replies lost
+
+        def set_torque(self, enabled, servo_ids=None):
+            for sid in servo_ids if servo_ids is not None else self.servo_ids:
+                if self.failures.get((sid, enabled), 0) > 0:
+                    self.failures[(sid, enabled)] -= 1
+                    super().set_torque(enabled, [sid])      # the write lands, its reply not
+                    raise DeviceError(f'servo {sid} write torque_enable: no status packet')
+                super().set_torque(enabled, [sid])
+
+    cfg = ServoNodeConfig(backend='sim', require_tension=False, torque_on_start=False)
+
+    def run(bus, *switches):
+        loop = ServoLoop(bus, cfg, ['servo_a', 'servo_b'], ['cable_a', 'cable_b'])
+        assert loop.connect()
+        loop.running = True
+        results = []
+
+        def ask():
+            results.extend(loop.request('enable_torque', enable) for enable in switches)
+        thread = threading.Thread(target=ask)
+        thread.start()
+        while thread.is_alive():
+            loop.cycle()
+        return results[-1]
+
+    bus = LossyBus({(1, True): TORQUE_ATTEMPTS - 1})
+    assert run(bus, True) == (True, 'torque on, holding the present positions')
+    assert bus.torque == {1: True, 2: True}
+
+    bus = LossyBus({(2, True): 10 * TORQUE_ATTEMPTS})       # servo 2 never answers
+    ok, message = run(bus, True)
+    assert not ok and 'servo 2 write torque_enable' in message and 'torque off again' in message
+    assert bus.torque == {1: False, 2: False}
+
+    bus = LossyBus({(1, False): TORQUE_ATTEMPTS - 1})
+    assert run(bus, True, False) == (True, 'torque off')
+    assert bus.torque == {1: False, 2: False}

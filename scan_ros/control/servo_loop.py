@@ -57,10 +57,15 @@ FAULT_WORDS = frozenset(
 HOLD, POSITION, TENSION, RELEASE = 'hold', 'position', 'tension', 'release'
 WATCHDOG_MIN_CYCLES = 4     # the bus watchdog must outlast this many cycle periods
 WATCHDOG_LOG_PERIOD_S = 10.0  # a busy PC may trip it often: one log line per this at most
-TORQUE_OFF_ATTEMPTS = 3      # per servo, at the safe stop
-TORQUE_OFF_RETRY_S = 0.02    # between two attempts (a late reply clears meanwhile)
+TORQUE_ATTEMPTS = 3          # per servo, a torque write (safe stop, torque service)
+TORQUE_RETRY_S = 0.02        # between two attempts (a late reply clears meanwhile)
 LATE_WARN_FRACTION = 0.01   # the bus status is WARN while more recent cycles than this are late
 OK, WARN, ERROR = 'OK', 'WARN', 'ERROR'
+
+
+def _first_port_lost(errors: list[DeviceError]) -> DeviceError:
+    """The error to raise for failed torque writes: a lost port first (the loop reconnects)."""
+    return next((e for e in errors if isinstance(e, PortLostError)), errors[0])
 
 
 @dataclass
@@ -391,7 +396,7 @@ class ServoLoop:
         problem = None
         try:
             if getattr(self.bus, 'is_open', True):
-                failed = [f'torque off failed: {exc}' for exc in self._torque_off_each()]
+                failed = [f'torque off failed: {exc}' for exc in self._set_torque_each(False)]
                 self._torque_off_done = not failed
                 problem = '; '.join(failed) or None
             elif self.ever_connected:
@@ -401,21 +406,21 @@ class ServoLoop:
             self.connected = False
         return problem
 
-    def _torque_off_each(self) -> list[DeviceError]:
-        """Torque off servo by servo, each tried up to TORQUE_OFF_ATTEMPTS times (a lost
-        status packet must not leave a servo pulling, nor stop the next one being switched
-        off); the errors of the servos still not confirmed off."""
+    def _set_torque_each(self, enabled: bool) -> list[DeviceError]:
+        """Switch torque servo by servo, each tried up to TORQUE_ATTEMPTS times (a lost
+        status packet must neither leave a servo pulling nor keep the next one from being
+        switched); the errors of the servos still not confirmed."""
         failed = []
         for dxl_id in self.bus.servo_ids:
-            for attempt in range(TORQUE_OFF_ATTEMPTS):
+            for attempt in range(TORQUE_ATTEMPTS):
                 try:
-                    self.bus.set_torque(False, [dxl_id])
+                    self.bus.set_torque(enabled, [dxl_id])
                     break
                 except DeviceError as exc:
-                    if attempt == TORQUE_OFF_ATTEMPTS - 1:
+                    if attempt == TORQUE_ATTEMPTS - 1 or isinstance(exc, PortLostError):
                         failed.append(exc)
-                    else:
-                        time.sleep(TORQUE_OFF_RETRY_S)
+                        break
+                    time.sleep(TORQUE_RETRY_S)
         return failed
 
     # -- internals -----------------------------------------------------------------------------
@@ -621,12 +626,14 @@ class ServoLoop:
 
     def _enable_torque(self, enable: bool, states: dict[int, ServoState]) -> tuple[bool, str]:
         if not enable:
-            self.bus.set_torque(False)
+            failed = self._set_torque_each(False)
             with self._lock:
                 for ch in self.channels:
                     ch.mode, ch.setpoint_n = HOLD, None
                     ch.goal_rad = states[ch.servo_id].position_rad
                     states[ch.servo_id].torque_enabled = False
+            if failed:
+                raise _first_port_lost(failed)
             return True, 'torque off'
         faulted = [f'{ch.name} ({", ".join(ch.fault)})' for ch in self.channels if ch.fault]
         if faulted:
@@ -640,7 +647,14 @@ class ServoLoop:
                                       states[ch.servo_id].position_rad))
                 goals[ch.servo_id] = states[ch.servo_id].position_rad
         self.bus.write_goal_positions(goals)   # hold where they are, then enable
-        self.bus.set_torque(True)
+        failed = self._set_torque_each(True)
+        if failed:                             # never half on: every servo off again
+            undone = self._set_torque_each(False)
+            lost = _first_port_lost(failed + undone)
+            if isinstance(lost, PortLostError):
+                raise lost
+            raise DeviceError(f'{failed[0]}; torque off again'
+                              + (f' (failed: {undone[0]})' if undone else ''))
         for st in states.values():
             st.torque_enabled = True
         return True, 'torque on, holding the present positions'
