@@ -12,6 +12,7 @@ rclpy's own signal handlers off: spinning stops, the node shuts down safely, exi
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import threading
 import time
@@ -174,7 +175,7 @@ def run_node(program: str, factory: Callable[..., Node], args: list[str] | None 
 
 def _run(program: str, factory: Callable[..., Node], args: list[str] | None, context,
          signals: StopSignals) -> int:
-    node, code = None, 0
+    node, executor, code = None, None, 0
     try:
         rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
         with signals.deferred():
@@ -199,5 +200,10 @@ def _run(program: str, factory: Callable[..., Node], args: list[str] | None, con
                 say(f'{program}: {message}')
                 code = code or 1
             node.destroy_node()
+        if executor is not None:
+            # Shut it down while the context lives: left to the garbage collector after
+            # rclpy's shutdown, Executor.__del__ prints a traceback as the process exits.
+            with contextlib.suppress(Exception):
+                executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown(context=context)
     return code
