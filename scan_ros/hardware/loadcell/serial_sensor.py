@@ -58,7 +58,6 @@ class _Channel:
     last_error: str = ''
 
 
-
 def reading_stamps(read_wall_s: float, frame_sizes: list[int], char_s: float,
                    request_wall_s: float | None = None) -> list[float]:
     """The wall-clock stamps of the frames one read returned, oldest first.
